@@ -1,0 +1,236 @@
+//! `navfuse replay` and `navfuse compare`.
+
+use super::files::{create, open, peak_rss_kib, read_truth};
+use anyhow::Context;
+use navfuse::config::Config;
+use navfuse::eval::compare::{Comparer, Estimate};
+use navfuse::eval::outage::OutageScorer;
+use navfuse::nav::Engine;
+use navfuse::replay::{self, OutagePlan};
+use navfuse::sensors::logs::{
+    GnssLogReader, ImuLogReader, NavLogReader, REPORT_HEADER, SOLUTION_HEADER, write_report_row,
+    write_solution_row,
+};
+use serde::Serialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub struct ReplayArgs {
+    pub imu: PathBuf,
+    pub gnss: PathBuf,
+    pub config: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    pub gnss_outages: Option<String>,
+    pub reference: Option<PathBuf>,
+    pub json: bool,
+    /// Write every measurement update report here (CSV).
+    pub reports: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct ReplayOutput<'a> {
+    summary: &'a replay::ReplaySummary,
+    wall_time_s: f64,
+    imu_samples_per_s: f64,
+    peak_rss_kib: Option<u64>,
+    errors: Option<navfuse::eval::compare::ErrorReport>,
+    outages: Option<navfuse::eval::outage::OutageReport>,
+}
+
+pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
+    let cfg = match &a.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    let ecfg = cfg.to_engine()?;
+    let mut opts = cfg.replay_options()?;
+    if let Some(s) = &a.gnss_outages {
+        let plan = OutagePlan::parse(s).map_err(|e| anyhow::anyhow!("--gnss-outages: {e}"))?;
+        // Resolve periodic windows up front (a quick pass over the GNSS log), so that the outage ends
+        // can be scored while streaming.
+        let (t_fast, t_end) = scan_gnss(
+            &a.gnss,
+            plan.speed_mps().unwrap_or(0.0),
+            opts.gnss_time_offset_s,
+        )?;
+        opts.outages = Some(OutagePlan {
+            periodic: None,
+            windows: plan.resolve(t_fast, t_end),
+        });
+    }
+    let imu =
+        ImuLogReader::new(open(&a.imu)?).with_context(|| format!("reading {}", a.imu.display()))?;
+    let gnss = GnssLogReader::new(open(&a.gnss)?)
+        .with_context(|| format!("reading {}", a.gnss.display()))?;
+    let truth = match &a.reference {
+        Some(p) => Some(read_truth(p)?.0),
+        None => None,
+    };
+    let mut cmp = truth.as_ref().map(|t| Comparer::new(t, 0.0));
+    let mut outage_scorer = match (&truth, &opts.outages) {
+        (Some(t), Some(o)) => Some(OutageScorer::new(t, &o.windows)),
+        _ => None,
+    };
+    let mut writer = match &a.out {
+        Some(p) => {
+            let mut w = create(p)?;
+            writeln!(w, "{SOLUTION_HEADER}")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let period = if cfg.output.rate_hz > 0.0 {
+        1.0 / cfg.output.rate_hz
+    } else {
+        0.0
+    };
+    let mut next_out = f64::NEG_INFINITY;
+    let mut write_err: Option<std::io::Error> = None;
+    let mut engine = Engine::new(ecfg);
+    let t_wall = Instant::now();
+    let mut rep_writer = match &a.reports {
+        Some(p) => {
+            let mut w = create(p)?;
+            writeln!(w, "{REPORT_HEADER}")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let sum = replay::run(&mut engine, imu, gnss, &opts, |s, reps| {
+        if let Some(w) = rep_writer.as_mut() {
+            for r in reps {
+                if let Err(e) = write_report_row(w, r) {
+                    write_err.get_or_insert(e);
+                }
+            }
+        }
+        if let Some(w) = writer.as_mut() {
+            if s.t_s >= next_out - 1e-9 {
+                if let Err(e) = write_solution_row(w, s) {
+                    write_err.get_or_insert(e);
+                }
+                next_out = if period > 0.0 { s.t_s + period } else { s.t_s };
+            }
+        }
+        if let Some(c) = cmp.as_mut() {
+            c.push(&Estimate::from(s));
+        }
+        if let Some(o) = outage_scorer.as_mut() {
+            o.push(&Estimate::from(s));
+        }
+    })?;
+    let wall = t_wall.elapsed().as_secs_f64();
+    if let Some(e) = write_err {
+        return Err(e).context("writing the solution");
+    }
+    if let Some(mut w) = writer {
+        w.flush().context("writing the solution")?;
+    }
+    if let Some(mut w) = rep_writer {
+        w.flush().context("writing the reports")?;
+    }
+    let errors = cmp.map(|c| c.finish());
+    let outages = outage_scorer.map(|s| s.finish());
+    let rate = sum.engine.imu_samples as f64 / wall.max(1e-9);
+    if a.json {
+        let o = ReplayOutput {
+            summary: &sum,
+            wall_time_s: wall,
+            imu_samples_per_s: rate,
+            peak_rss_kib: peak_rss_kib(),
+            errors,
+            outages,
+        };
+        println!("{}", serde_json::to_string_pretty(&o)?);
+        return Ok(());
+    }
+    let st = &sum.engine;
+    println!(
+        "replayed {:.1} s: {} IMU samples, {} GNSS fixes ({} withheld by the outage plan)",
+        sum.duration_s(),
+        st.imu_samples,
+        sum.gnss_rows,
+        sum.gnss_withheld
+    );
+    println!(
+        "  GNSS updates: position {} accepted / {} rejected, velocity {} / {}; resets {}; zero-velocity {}",
+        st.pos_accepted,
+        st.pos_rejected,
+        st.vel_accepted,
+        st.vel_rejected,
+        st.resets,
+        st.zupt_accepted
+    );
+    println!(
+        "  rejected input: IMU {} (gaps {}), GNSS invalid {} stale {}; malformed rows IMU {} GNSS {}",
+        st.imu_rejected,
+        st.imu_gaps,
+        st.gnss_invalid,
+        st.gnss_stale,
+        sum.bad_imu_rows,
+        sum.bad_gnss_rows
+    );
+    for e in &sum.row_errors {
+        println!("    {e}");
+    }
+    println!(
+        "  {} solutions ({} non-finite); wall time {:.3} s, {:.0} IMU samples/s; peak RSS {} KiB",
+        sum.solutions,
+        sum.non_finite_solutions,
+        wall,
+        rate,
+        peak_rss_kib()
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "?".into())
+    );
+    if let Some(e) = &errors {
+        println!(
+            "errors against {}:",
+            a.reference.as_ref().expect("with truth").display()
+        );
+        print!("{}", e.to_text());
+    }
+    if let Some(o) = &outages {
+        print!("{}", o.to_text());
+    }
+    Ok(())
+}
+
+/// The first GNSS epoch faster than `speed` and the last epoch of a GNSS log (on the filter's time base).
+fn scan_gnss(path: &Path, speed: f64, offset_s: f64) -> anyhow::Result<(Option<f64>, f64)> {
+    let r =
+        GnssLogReader::new(open(path)?).with_context(|| format!("reading {}", path.display()))?;
+    Ok(replay::scan_gnss_span(r, speed, offset_s))
+}
+
+pub fn compare(solution: &Path, truth: &Path, skip: f64, json: bool) -> anyhow::Result<()> {
+    let (truth_t, _) = read_truth(truth)?;
+    let mut c = Comparer::new(&truth_t, skip);
+    let r = NavLogReader::new(open(solution)?)
+        .with_context(|| format!("reading {}", solution.display()))?;
+    let mut bad = 0u64;
+    for rec in r {
+        match rec {
+            Ok(x) => {
+                c.push(&Estimate::from(&x));
+            }
+            Err(e) => {
+                bad += 1;
+                if bad <= 3 {
+                    eprintln!("{}: {e} (row skipped)", solution.display());
+                }
+            }
+        }
+    }
+    let rep = c.finish();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        print!("{}", rep.to_text());
+        if bad > 0 {
+            println!("  malformed solution rows skipped: {bad}");
+        }
+    }
+    Ok(())
+}

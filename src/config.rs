@@ -1,0 +1,488 @@
+//! The node/replay configuration file (TOML, human units) → typed, validated configuration (SI).
+//! Every table and key is optional; the defaults are listed in `config/default.toml`.
+
+use crate::nav::earth::Geodetic;
+use crate::nav::engine::{
+    EngineConfig, GivenState, GnssUse, InitConfig, InitMethod, YawInit, ZuptConfig,
+};
+use crate::nav::eskf::InitialSigma;
+use crate::nav::imu_spec::{ImuSpec, ImuSpecConfig, SpecError};
+use crate::nav::rotation::quat_from_euler;
+use crate::replay::ReplayOptions;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error("config [imu]: {0}")]
+    Imu(#[from] SpecError),
+    #[error("config: {0}")]
+    Invalid(String),
+    #[error("reading config {0}: {1}")]
+    Io(String, std::io::Error),
+}
+
+fn invalid<T>(msg: impl Into<String>) -> Result<T, ConfigError> {
+    Err(ConfigError::Invalid(msg.into()))
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mounting {
+    /// Orientation of the IMU case in the body frame, ZYX (roll, pitch, yaw) [deg]: the rotation that
+    /// takes IMU axes to body axes.
+    pub imu_rpy_deg: [f64; 3],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Timing {
+    /// Added to every IMU time stamp [s] (negative when samples arrive late).
+    pub imu_offset_s: f64,
+    /// Added to every GNSS time stamp [s].
+    pub gnss_offset_s: f64,
+    /// Window of the IMU sample-clock fit [s]; 0 uses the stamps as they are. Turn it on for logs whose
+    /// stamps are receive times or coarse counters (see src/sensors/clock.rs).
+    pub imu_clock_window_s: f64,
+    /// The IMU's output data rate [Hz] for the clock fit; 0 estimates it from the first intervals.
+    pub imu_rate_hz: f64,
+    /// Centred smoothing of the IMU stamps over ± this many samples (0: off): a local line fit that
+    /// removes stamp quantization at the cost of that many samples of delay.
+    pub imu_stamp_smoothing: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GnssSection {
+    /// Antenna position in the body frame, from the IMU [m].
+    pub lever_arm_b_m: [f64; 3],
+    pub use_position: bool,
+    pub use_velocity: bool,
+    pub default_std_pos_m: [f64; 3],
+    pub default_std_vel_mps: [f64; 3],
+    pub std_scale: f64,
+    pub min_std_pos_m: f64,
+    pub min_std_vel_mps: f64,
+    pub max_lag_s: f64,
+    /// Time of validity of the velocity relative to the fix stamp [s] (negative: it describes an
+    /// earlier instant, as a velocity averaged over the last epoch interval does).
+    pub velocity_time_offset_s: f64,
+}
+
+impl Default for GnssSection {
+    fn default() -> Self {
+        let d = EngineConfig::new(
+            ImuSpec::perfect(),
+            YawInit::Given {
+                yaw_rad: 0.0,
+                sigma_rad: 0.0,
+            },
+        )
+        .gnss;
+        GnssSection {
+            lever_arm_b_m: [0.0; 3],
+            use_position: d.use_position,
+            use_velocity: d.use_velocity,
+            default_std_pos_m: d.default_std_pos_ned_m.into(),
+            default_std_vel_mps: d.default_std_v_n_mps.into(),
+            std_scale: d.std_scale,
+            min_std_pos_m: d.min_std_pos_m,
+            min_std_vel_mps: d.min_std_vel_mps,
+            max_lag_s: d.max_lag_s,
+            velocity_time_offset_s: d.velocity_time_offset_s,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FilterSection {
+    /// 15 (position, velocity, attitude, biases) or 21 (+ scale factors).
+    pub states: usize,
+    pub cov_interval_s: f64,
+    pub gate_probability: f64,
+    pub reset_after_s: f64,
+    pub coast_after_s: f64,
+    pub degraded_after_s: f64,
+    pub degraded_std_m: f64,
+    pub max_imu_gap_s: f64,
+}
+
+impl Default for FilterSection {
+    fn default() -> Self {
+        let d = EngineConfig::new(
+            ImuSpec::perfect(),
+            YawInit::Given {
+                yaw_rad: 0.0,
+                sigma_rad: 0.0,
+            },
+        );
+        FilterSection {
+            states: 15,
+            cov_interval_s: d.cov_interval_s,
+            gate_probability: d.gate_prob,
+            reset_after_s: d.reset_after_s,
+            coast_after_s: d.coast_after_s,
+            degraded_after_s: d.degraded_after_s,
+            degraded_std_m: d.degraded_std_m,
+            max_imu_gap_s: d.max_imu_gap_s,
+        }
+    }
+}
+
+/// The heading source: a number [deg] or "course".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum YawSetting {
+    Deg(f64),
+    Word(String),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitSection {
+    /// "level" (static levelling + GNSS position) or "given" (the state below).
+    pub method: String,
+    pub level_time_s: f64,
+    pub level_gyro_bias: bool,
+    /// Initial heading: degrees, or "course" (GNSS course once faster than `course_min_speed_mps`).
+    pub yaw: YawSetting,
+    pub yaw_sigma_deg: f64,
+    pub course_min_speed_mps: f64,
+    pub tilt_sigma_deg: f64,
+    pub vel_sigma_mps: f64,
+    pub pos_sigma_min_m: f64,
+    // The state for method = "given".
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: f64,
+    pub vel_ned_mps: [f64; 3],
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    pub pos_sigma_m: f64,
+}
+
+impl Default for InitSection {
+    fn default() -> Self {
+        InitSection {
+            method: "level".into(),
+            level_time_s: 2.0,
+            level_gyro_bias: false,
+            yaw: YawSetting::Word("course".into()),
+            yaw_sigma_deg: 5.0,
+            course_min_speed_mps: 3.0,
+            tilt_sigma_deg: 0.5,
+            vel_sigma_mps: 0.2,
+            pos_sigma_min_m: 0.1,
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            alt_m: 0.0,
+            vel_ned_mps: [0.0; 3],
+            roll_deg: 0.0,
+            pitch_deg: 0.0,
+            pos_sigma_m: 5.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZuptSection {
+    pub enabled: bool,
+    pub window_s: f64,
+    pub max_accel_std_mps2: f64,
+    pub max_gyro_dps: f64,
+    pub std_mps: f64,
+    pub period_s: f64,
+}
+
+impl Default for ZuptSection {
+    fn default() -> Self {
+        ZuptSection {
+            enabled: false,
+            window_s: 0.5,
+            max_accel_std_mps2: 0.05,
+            max_gyro_dps: 0.5,
+            std_mps: 0.02,
+            period_s: 0.1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputSection {
+    /// Solution rows per second written by replay (0: every IMU sample).
+    pub rate_hz: f64,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        OutputSection { rate_hz: 0.0 }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// IMU error specification; the mid-grade MEMS when absent.
+    pub imu: Option<ImuSpecConfig>,
+    pub mounting: Mounting,
+    pub timing: Timing,
+    pub gnss: GnssSection,
+    pub filter: FilterSection,
+    pub init: InitSection,
+    pub zupt: ZuptSection,
+    pub output: OutputSection,
+}
+
+fn finite3(name: &str, v: &[f64; 3]) -> Result<Vector3<f64>, ConfigError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(Vector3::from(*v))
+    } else {
+        invalid(format!("{name} must be finite"))
+    }
+}
+
+fn positive(name: &str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        invalid(format!("{name} must be positive, got {v}"))
+    }
+}
+
+impl Config {
+    pub fn from_toml(text: &str) -> Result<Config, ConfigError> {
+        let c: Config = toml::from_str(text)?;
+        c.to_engine()?;
+        Ok(c)
+    }
+
+    pub fn load(path: &std::path::Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Io(path.display().to_string(), e))?;
+        Config::from_toml(&text)
+    }
+
+    pub fn imu_spec(&self) -> Result<ImuSpec, ConfigError> {
+        match &self.imu {
+            None => Ok(ImuSpec::mems_mid_grade()),
+            Some(c) => Ok(c.to_spec()?),
+        }
+    }
+
+    /// Validates and converts to the engine's SI configuration.
+    pub fn to_engine(&self) -> Result<EngineConfig, ConfigError> {
+        self.replay_options()?;
+        let spec = self.imu_spec()?;
+        let i = &self.init;
+        let yaw_sigma = positive("init.yaw_sigma_deg", i.yaw_sigma_deg)?.to_radians();
+        let yaw = match &i.yaw {
+            YawSetting::Deg(d) if d.is_finite() => YawInit::Given {
+                yaw_rad: d.to_radians(),
+                sigma_rad: yaw_sigma,
+            },
+            YawSetting::Word(w) if w == "course" => YawInit::GnssCourse {
+                min_speed_mps: positive("init.course_min_speed_mps", i.course_min_speed_mps)?,
+                sigma_rad: yaw_sigma,
+            },
+            other => {
+                return invalid(format!(
+                    "init.yaw must be degrees or \"course\", got {other:?}"
+                ));
+            }
+        };
+        let mut e = EngineConfig::new(spec, yaw);
+        let f = &self.filter;
+        e.scale_factor_states = match f.states {
+            15 => false,
+            21 => true,
+            n => return invalid(format!("filter.states must be 15 or 21, got {n}")),
+        };
+        e.cov_interval_s = positive("filter.cov_interval_s", f.cov_interval_s)?;
+        if !(f.gate_probability > 0.5 && f.gate_probability < 1.0) {
+            return invalid("filter.gate_probability must be in (0.5, 1)");
+        }
+        e.gate_prob = f.gate_probability;
+        e.reset_after_s = positive("filter.reset_after_s", f.reset_after_s)?;
+        e.coast_after_s = positive("filter.coast_after_s", f.coast_after_s)?;
+        e.degraded_after_s = positive("filter.degraded_after_s", f.degraded_after_s)?;
+        e.degraded_std_m = positive("filter.degraded_std_m", f.degraded_std_m)?;
+        e.max_imu_gap_s = positive("filter.max_imu_gap_s", f.max_imu_gap_s)?;
+        let g = &self.gnss;
+        e.gnss = GnssUse {
+            lever_arm_b: finite3("gnss.lever_arm_b_m", &g.lever_arm_b_m)?,
+            use_position: g.use_position,
+            use_velocity: g.use_velocity,
+            default_std_pos_ned_m: finite3("gnss.default_std_pos_m", &g.default_std_pos_m)?
+                .map(|v| v.max(1e-4)),
+            default_std_v_n_mps: finite3("gnss.default_std_vel_mps", &g.default_std_vel_mps)?
+                .map(|v| v.max(1e-4)),
+            std_scale: positive("gnss.std_scale", g.std_scale)?,
+            min_std_pos_m: positive("gnss.min_std_pos_m", g.min_std_pos_m)?,
+            min_std_vel_mps: positive("gnss.min_std_vel_mps", g.min_std_vel_mps)?,
+            max_lag_s: if g.max_lag_s >= 0.0 && g.max_lag_s.is_finite() {
+                g.max_lag_s
+            } else {
+                return invalid("gnss.max_lag_s must be ≥ 0");
+            },
+            velocity_time_offset_s: if g.velocity_time_offset_s.is_finite()
+                && g.velocity_time_offset_s.abs() <= 1.0
+            {
+                g.velocity_time_offset_s
+            } else {
+                return invalid("gnss.velocity_time_offset_s must be within ±1 s");
+            },
+        };
+        let method = match i.method.as_str() {
+            "level" => InitMethod::Level(yaw),
+            "given" => {
+                let YawInit::Given { yaw_rad, sigma_rad } = yaw else {
+                    return invalid("init.method = \"given\" needs init.yaw in degrees");
+                };
+                let pos = Geodetic::from_deg(i.lat_deg, i.lon_deg, i.alt_m);
+                if !pos.is_finite() || i.lat_deg.abs() > 90.0 {
+                    return invalid("init position must be a valid latitude/longitude/height");
+                }
+                let tilt = positive("init.tilt_sigma_deg", i.tilt_sigma_deg)?.to_radians();
+                InitMethod::Given(GivenState {
+                    pos,
+                    v_n: finite3("init.vel_ned_mps", &i.vel_ned_mps)?,
+                    q_nb: quat_from_euler(
+                        i.roll_deg.to_radians(),
+                        i.pitch_deg.to_radians(),
+                        yaw_rad,
+                    ),
+                    sigma: InitialSigma {
+                        pos_ned_m: Vector3::repeat(positive("init.pos_sigma_m", i.pos_sigma_m)?),
+                        vel_ned_mps: Vector3::repeat(positive(
+                            "init.vel_sigma_mps",
+                            i.vel_sigma_mps,
+                        )?),
+                        att_rad: Vector3::new(tilt, tilt, sigma_rad),
+                        gyro_bias: spec.gyro_bias.initial_variance().sqrt(),
+                        accel_bias: spec.accel_bias.initial_variance().sqrt(),
+                        gyro_scale: spec.gyro_scale_sigma,
+                        accel_scale: spec.accel_scale_sigma,
+                    },
+                })
+            }
+            m => {
+                return invalid(format!(
+                    "init.method must be \"level\" or \"given\", got \"{m}\""
+                ));
+            }
+        };
+        e.init = InitConfig {
+            method,
+            level_time_s: positive("init.level_time_s", i.level_time_s)?,
+            level_gyro_bias: i.level_gyro_bias,
+            vel_sigma_mps: positive("init.vel_sigma_mps", i.vel_sigma_mps)?,
+            pos_sigma_min_m: positive("init.pos_sigma_min_m", i.pos_sigma_min_m)?,
+            tilt_sigma_rad: positive("init.tilt_sigma_deg", i.tilt_sigma_deg)?.to_radians(),
+        };
+        let z = &self.zupt;
+        e.zupt = ZuptConfig {
+            enabled: z.enabled,
+            window_s: positive("zupt.window_s", z.window_s)?,
+            max_accel_std_mps2: positive("zupt.max_accel_std_mps2", z.max_accel_std_mps2)?,
+            max_gyro_radps: positive("zupt.max_gyro_dps", z.max_gyro_dps)?.to_radians(),
+            std_mps: positive("zupt.std_mps", z.std_mps)?,
+            period_s: positive("zupt.period_s", z.period_s)?,
+        };
+        Ok(e)
+    }
+
+    /// The replay's mounting and timing.
+    pub fn replay_options(&self) -> Result<ReplayOptions, ConfigError> {
+        let m = &self.mounting;
+        let r = finite3("mounting.imu_rpy_deg", &m.imu_rpy_deg)?;
+        let t = &self.timing;
+        if !t.imu_offset_s.is_finite() || !t.gnss_offset_s.is_finite() {
+            return invalid("timing offsets must be finite");
+        }
+        if !(t.imu_clock_window_s >= 0.0 && t.imu_clock_window_s.is_finite()) {
+            return invalid("timing.imu_clock_window_s must be ≥ 0");
+        }
+        if !(t.imu_rate_hz >= 0.0 && t.imu_rate_hz.is_finite()) {
+            return invalid("timing.imu_rate_hz must be ≥ 0");
+        }
+        let c_bs = quat_from_euler(r.x.to_radians(), r.y.to_radians(), r.z.to_radians())
+            .to_rotation_matrix()
+            .into_inner();
+        Ok(ReplayOptions {
+            c_bs,
+            imu_time_offset_s: t.imu_offset_s,
+            gnss_time_offset_s: t.gnss_offset_s,
+            imu_clock: crate::sensors::clock::ClockFitConfig {
+                window_s: t.imu_clock_window_s,
+                nominal_period_s: if t.imu_rate_hz > 0.0 {
+                    1.0 / t.imu_rate_hz
+                } else {
+                    0.0
+                },
+                ..Default::default()
+            },
+            imu_stamp_smoothing: t.imu_stamp_smoothing,
+            gnss_lead_s: (-self.gnss.velocity_time_offset_s).max(0.0),
+            ..Default::default()
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_config_is_valid_and_bad_values_are_named() {
+        let c = Config::from_toml("").unwrap();
+        assert!(c.to_engine().is_ok());
+        let e = Config::from_toml("[filter]\nstates = 17\n").unwrap_err();
+        assert!(e.to_string().contains("filter.states"), "{e}");
+        let e = Config::from_toml("[gnss]\nstd_scale = -1\n").unwrap_err();
+        assert!(e.to_string().contains("gnss.std_scale"), "{e}");
+        let e = Config::from_toml("[init]\nyaw = \"north-ish\"\n").unwrap_err();
+        assert!(e.to_string().contains("init.yaw"), "{e}");
+        assert!(Config::from_toml("[nonsense]\nx = 1\n").is_err());
+        let c = Config::from_toml("[init]\nyaw = 110.0\n").unwrap();
+        assert!(matches!(
+            c.to_engine().unwrap().init.method,
+            InitMethod::Level(YawInit::Given { .. })
+        ));
+    }
+}
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    #[test]
+    fn shipped_configs_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let default = Config::load(&dir.join("default.toml")).unwrap();
+        assert_eq!(
+            default,
+            Config::default(),
+            "config/default.toml must list the real defaults"
+        );
+        for f in [
+            "mems-mid",
+            "mems-consumer",
+            "vendor-table-example",
+            "seed-state-space",
+        ] {
+            let c = Config::load(&dir.join("imu").join(format!("{f}.toml"))).unwrap();
+            assert!(c.imu.is_some(), "{f}");
+        }
+        let mid = Config::load(&dir.join("imu/mems-mid.toml"))
+            .unwrap()
+            .imu_spec()
+            .unwrap();
+        assert_eq!(mid, ImuSpec::mems_mid_grade());
+    }
+}

@@ -1,0 +1,5 @@
+//! Evaluation (pure): error metrics against truth, and running simulated flights through the engine.
+
+pub mod compare;
+pub mod flight;
+pub mod outage;

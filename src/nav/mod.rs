@@ -1,0 +1,15 @@
+//! The estimator core (pure): earth model, rotations, strapdown mechanization, error-state EKF, GNSS
+//! measurement models, initialization and the navigation engine. See the crate docs for frames.
+
+pub mod earth;
+pub mod engine;
+pub mod eskf;
+pub mod gnss;
+pub mod imu_spec;
+pub mod mech;
+pub mod rotation;
+pub mod stats;
+
+pub use engine::{Engine, EngineConfig, Mode, Solution};
+pub use gnss::GnssFix;
+pub use mech::{ImuIncrement, NavState};

@@ -1,0 +1,158 @@
+//! Simulated GNSS fixes from a truth trajectory: antenna position and velocity (with the lever arm), white
+//! noise of the configured σ, rate, latency (the fix written at `t` is the truth of `t − latency`),
+//! outages and outliers. Seeded and deterministic.
+
+use super::errors::{Stream, gauss, gauss3, rng_for};
+use super::motion::Trajectory;
+use crate::nav::earth;
+use crate::nav::gnss::GnssFix;
+use nalgebra::Vector3;
+use rand_distr::{Distribution, StandardUniform};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GnssSimConfig {
+    pub rate_hz: f64,
+    /// 1-σ white position noise N, E, D [m].
+    pub std_pos_ned_m: [f64; 3],
+    /// 1-σ white velocity noise N, E, D [m/s].
+    pub std_vel_ned_mps: [f64; 3],
+    /// The fix stamped `t` describes the antenna at `t − latency_s`.
+    pub latency_s: f64,
+    /// Antenna position in the body frame [m].
+    pub lever_arm_b_m: [f64; 3],
+    /// Write the velocity columns.
+    pub velocity: bool,
+    /// Write the σ columns (otherwise the filter uses its configured default).
+    pub report_std: bool,
+    /// No fixes in these windows, seconds from the flight start: `[[start, end], …]`.
+    pub outages_s: Vec<[f64; 2]>,
+    /// Epochs (seconds from the start) whose position gets `outlier_offset_ned_m` added.
+    pub outlier_times_s: Vec<f64>,
+    pub outlier_offset_ned_m: [f64; 3],
+    /// Probability of a random outlier per epoch, and its horizontal size [m].
+    pub outlier_probability: f64,
+    pub outlier_size_m: f64,
+    /// First fix after this long from the start [s].
+    pub first_fix_s: f64,
+}
+
+impl Default for GnssSimConfig {
+    fn default() -> Self {
+        GnssSimConfig {
+            rate_hz: 10.0,
+            std_pos_ned_m: [0.5, 0.5, 1.5],
+            std_vel_ned_mps: [0.05, 0.05, 0.05],
+            latency_s: 0.0,
+            lever_arm_b_m: [0.0, 0.0, 0.0],
+            velocity: true,
+            report_std: true,
+            outages_s: Vec::new(),
+            outlier_times_s: Vec::new(),
+            outlier_offset_ned_m: [50.0, 0.0, 0.0],
+            outlier_probability: 0.0,
+            outlier_size_m: 50.0,
+            first_fix_s: 0.0,
+        }
+    }
+}
+
+impl GnssSimConfig {
+    /// Positive rate, non-negative σ, finite values.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.rate_hz > 0.0 && self.rate_hz.is_finite()) {
+            return Err(format!(
+                "gnss.rate_hz must be positive, got {}",
+                self.rate_hz
+            ));
+        }
+        let all = self
+            .std_pos_ned_m
+            .iter()
+            .chain(self.std_vel_ned_mps.iter())
+            .chain(self.lever_arm_b_m.iter())
+            .chain(self.outlier_offset_ned_m.iter());
+        if all.clone().any(|v| !v.is_finite())
+            || self.std_pos_ned_m.iter().any(|v| *v < 0.0)
+            || self.std_vel_ned_mps.iter().any(|v| *v < 0.0)
+        {
+            return Err("gnss σ and offsets must be finite, σ non-negative".into());
+        }
+        if !(0.0..=1.0).contains(&self.outlier_probability) {
+            return Err("gnss.outlier_probability must be in [0, 1]".into());
+        }
+        if !self.latency_s.is_finite() || self.latency_s < 0.0 {
+            return Err("gnss.latency_s must be ≥ 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// Generates the fixes of a flight. Epochs are on the grid `t0 + k/rate`.
+pub fn generate(traj: &Trajectory, cfg: &GnssSimConfig, seed: u64) -> Vec<GnssFix> {
+    let mut rng = rng_for(seed, Stream::Gnss);
+    let mut out_rng = rng_for(seed, Stream::Outliers);
+    let Some(first) = traj.truth.first() else {
+        return Vec::new();
+    };
+    let t0 = first.t_s;
+    let t_end = traj.truth.last().map(|s| s.t_s).unwrap_or(t0);
+    let lever = Vector3::from(cfg.lever_arm_b_m);
+    let sp = Vector3::from(cfg.std_pos_ned_m);
+    let sv = Vector3::from(cfg.std_vel_ned_mps);
+    let period = 1.0 / cfg.rate_hz;
+    let mut fixes = Vec::new();
+    let mut k: u64 = 0;
+    loop {
+        let t = t0 + k as f64 * period;
+        k += 1;
+        if t > t_end + 1e-9 {
+            break;
+        }
+        // Draw the noise for every epoch, used or not, so that outages do not shift the noise sequence.
+        let n_pos = gauss3(&mut rng).component_mul(&sp);
+        let n_vel = gauss3(&mut rng).component_mul(&sv);
+        let u: f64 = StandardUniform.sample(&mut out_rng);
+        let ang = gauss(&mut out_rng);
+        let rel = t - t0;
+        if rel < cfg.first_fix_s - 1e-9 {
+            continue;
+        }
+        if cfg
+            .outages_s
+            .iter()
+            .any(|w| rel >= w[0] - 1e-9 && rel < w[1] - 1e-9)
+        {
+            continue;
+        }
+        let Some(tr) = traj.truth_at(t - cfg.latency_s) else {
+            continue;
+        };
+        let c_nb = tr.q_nb.to_rotation_matrix().into_inner();
+        let l_n = c_nb * lever;
+        let mut d_n = l_n + n_pos;
+        if cfg
+            .outlier_times_s
+            .iter()
+            .any(|o| (o - rel).abs() < 0.5 * period)
+        {
+            d_n += Vector3::from(cfg.outlier_offset_ned_m);
+        }
+        if u < cfg.outlier_probability {
+            let a = ang * std::f64::consts::PI;
+            d_n += Vector3::new(a.cos(), a.sin(), 0.0) * cfg.outlier_size_m;
+        }
+        let pos = tr.pos.offset_ned(&d_n);
+        let w_in = earth::omega_ie_n(tr.pos.lat_rad) + earth::omega_en_n(&tr.pos, &tr.v_n);
+        let v_ant = tr.v_n + c_nb * tr.omega_ib_b.cross(&lever) - w_in.cross(&l_n);
+        fixes.push(GnssFix {
+            t_s: t,
+            pos: Some(pos),
+            std_pos_ned_m: cfg.report_std.then_some(sp.map(|v| v.max(1e-3))),
+            v_n: cfg.velocity.then_some(v_ant + n_vel),
+            std_v_n_mps: (cfg.velocity && cfg.report_std).then_some(sv.map(|v| v.max(1e-3))),
+        });
+    }
+    fixes
+}

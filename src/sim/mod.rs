@@ -1,0 +1,9 @@
+//! The simulator (pure): motion segments → truth trajectory with exact IMU increments → IMU error
+//! models → noisy IMU and GNSS logs. Everything is seeded and deterministic.
+
+pub mod errors;
+pub mod gnss;
+pub mod motion;
+pub mod scenario;
+
+pub use scenario::{Scenario, SimulatedFlight};

@@ -1,0 +1,154 @@
+//! The `navfuse` binary end to end: simulate, replay, compare; bad input; determinism.
+
+use std::path::Path;
+use std::process::Command;
+
+fn navfuse(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .args(args)
+        .output()
+        .expect("run navfuse")
+}
+
+fn p(dir: &Path, f: &str) -> String {
+    dir.join(f).to_string_lossy().into_owned()
+}
+
+#[test]
+fn sim_replay_compare_and_determinism() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = navfuse(&[
+        "sim",
+        "--scenario",
+        "straight-steps",
+        "--seed",
+        "3",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["imu.csv", "gnss.csv", "truth.csv", "config.toml"] {
+        assert!(d.join(f).exists(), "{f}");
+    }
+    let replay = |out: &str| {
+        navfuse(&[
+            "replay",
+            "--imu",
+            &p(d, "imu.csv"),
+            "--gnss",
+            &p(d, "gnss.csv"),
+            "--config",
+            &p(d, "config.toml"),
+            "--out",
+            &p(d, out),
+            "--reference",
+            &p(d, "truth.csv"),
+            "--json",
+        ])
+    };
+    let o = replay("sol1.csv");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["summary"]["non_finite_solutions"], 0);
+    assert!(v["errors"]["horizontal_m"]["rms"].as_f64().unwrap() < 0.5);
+    // The same inputs give bit-identical outputs.
+    assert!(replay("sol2.csv").status.success());
+    assert_eq!(
+        std::fs::read(d.join("sol1.csv")).unwrap(),
+        std::fs::read(d.join("sol2.csv")).unwrap()
+    );
+    let o = navfuse(&[
+        "compare",
+        "--solution",
+        &p(d, "sol1.csv"),
+        "--truth",
+        &p(d, "truth.csv"),
+        "--skip",
+        "60",
+    ]);
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("horizontal") && text.contains("within 3σ yaw"),
+        "{text}"
+    );
+}
+
+#[test]
+fn malformed_rows_are_reported_with_their_line_and_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert!(
+        navfuse(&["sim", "--scenario", "s-turns", "--out", d.to_str().unwrap()])
+            .status
+            .success()
+    );
+    // Corrupt two IMU rows and one GNSS row.
+    let imu = std::fs::read_to_string(d.join("imu.csv")).unwrap();
+    let mut lines: Vec<String> = imu.lines().map(String::from).collect();
+    lines[100] = "this is not a number,1,2".into();
+    lines[200] = lines[200].replace(',', ",x");
+    std::fs::write(d.join("imu.csv"), lines.join("\n") + "\n").unwrap();
+    let gnss = std::fs::read_to_string(d.join("gnss.csv")).unwrap();
+    let mut g: Vec<String> = gnss.lines().map(String::from).collect();
+    g[50] = "1.0,nan,2,3,,,,,,,,,".into();
+    std::fs::write(d.join("gnss.csv"), g.join("\n") + "\n").unwrap();
+    let o = navfuse(&[
+        "replay",
+        "--imu",
+        &p(d, "imu.csv"),
+        "--gnss",
+        &p(d, "gnss.csv"),
+        "--config",
+        &p(d, "config.toml"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("malformed rows IMU 2 GNSS 1"), "{text}");
+    assert!(
+        text.contains("line 101") && text.contains("line 201"),
+        "{text}"
+    );
+    assert!(text.contains("(0 non-finite)"), "{text}");
+}
+
+#[test]
+fn missing_files_and_bad_configs_are_clear_errors() {
+    let o = navfuse(&[
+        "replay",
+        "--imu",
+        "/nonexistent/imu.csv",
+        "--gnss",
+        "/nonexistent/gnss.csv",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/imu.csv"));
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "[filter]\nstates = 16\n").unwrap();
+    let o = navfuse(&[
+        "replay",
+        "--imu",
+        "a",
+        "--gnss",
+        "b",
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("filter.states"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = navfuse(&[
+        "sim",
+        "--scenario",
+        "no-such-flight",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("s-turns"));
+}
