@@ -1,6 +1,9 @@
 //! The node/replay configuration file (TOML, human units) → typed, validated configuration (SI).
 //! Every table and key is optional; the defaults are listed in `config/default.toml`.
 
+use crate::nav::align::aligner::{AlignConfig, AlignMethod, MonitorConfig};
+use crate::nav::align::gsf::GsfConfig;
+use crate::nav::align::sincos::SinCosConfig;
 use crate::nav::earth::Geodetic;
 use crate::nav::engine::{
     EngineConfig, GivenState, GnssUse, InitConfig, InitMethod, YawInit, ZuptConfig,
@@ -132,7 +135,7 @@ impl Default for FilterSection {
     }
 }
 
-/// The heading source: a number [deg] or "course".
+/// The heading source: a number [deg], "course" or "unknown".
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum YawSetting {
@@ -147,8 +150,10 @@ pub struct InitSection {
     pub method: String,
     pub level_time_s: f64,
     pub level_gyro_bias: bool,
-    /// Initial heading: degrees, or "course" (GNSS course once faster than `course_min_speed_mps`).
-    pub yaw: YawSetting,
+    /// Initial heading: "unknown" (align in motion, see `[align]`), degrees, or "course" (the GNSS
+    /// course once faster than `course_min_speed_mps`: vehicles without sideslip only).
+    #[serde(alias = "yaw")]
+    pub initial_yaw: YawSetting,
     pub yaw_sigma_deg: f64,
     pub course_min_speed_mps: f64,
     pub tilt_sigma_deg: f64,
@@ -170,7 +175,7 @@ impl Default for InitSection {
             method: "level".into(),
             level_time_s: 2.0,
             level_gyro_bias: false,
-            yaw: YawSetting::Word("course".into()),
+            initial_yaw: YawSetting::Word("unknown".into()),
             yaw_sigma_deg: 5.0,
             course_min_speed_mps: 3.0,
             tilt_sigma_deg: 0.5,
@@ -184,6 +189,157 @@ impl Default for InitSection {
             pitch_deg: 0.0,
             pos_sigma_m: 5.0,
         }
+    }
+}
+
+/// Alignment from an unknown heading.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlignSection {
+    /// "gsf" (the Gaussian-sum yaw estimator bank) or "sincos" (the seed's large-heading filter).
+    pub method: String,
+    /// Number of yaw hypotheses of the bank.
+    pub hypotheses: usize,
+    /// Horizontal acceleration noise of the hypotheses' velocity prediction [m/s²].
+    pub accel_noise_mps2: f64,
+    /// Yaw-rate noise of the hypotheses [°/s].
+    pub gyro_noise_dps: f64,
+    /// Tilt correction gain of the hypotheses' AHRS [1/s].
+    pub tilt_gain: f64,
+    /// Share of the velocity noise implied by each hypothesis' tilt disagreement (0: off).
+    pub tilt_noise_factor: f64,
+    /// Hand-over: the composite σ below this …
+    pub handover_std_deg: f64,
+    /// … for this long …
+    pub handover_hold_s: f64,
+    /// … with the composite yaw moving less than this.
+    pub handover_max_drift_deg: f64,
+    /// The main filter's heading σ at hand-over, in composite σ.
+    pub handover_sigma_scale: f64,
+    /// Centre of the hypothesis spread / the sin/cos filter's first guess [deg].
+    pub yaw_guess_deg: f64,
+    /// Watch the main filter's heading with the bank after hand-over.
+    pub monitor: bool,
+    pub disagree_deg: f64,
+    pub disagree_hold_s: f64,
+    pub sideslip_max_deg: f64,
+    pub sideslip_min_speed_mps: f64,
+    pub sideslip_hold_s: f64,
+    pub vel_reject_streak: u32,
+    /// sin/cos: coarse → fine below this σ of the heading [deg].
+    pub sincos_fine_below_deg: f64,
+    /// sin/cos: fine → small-angle filter below this σ [deg].
+    pub sincos_small_angle_below_deg: f64,
+    /// sin/cos: also fuse GNSS velocity (the seed fused position only).
+    pub sincos_use_velocity: bool,
+}
+
+impl Default for AlignSection {
+    fn default() -> Self {
+        let a = AlignConfig::default();
+        AlignSection {
+            method: "gsf".into(),
+            hypotheses: a.gsf.n_models,
+            accel_noise_mps2: a.gsf.accel_noise_mps2,
+            gyro_noise_dps: a.gsf.gyro_noise_radps.to_degrees(),
+            tilt_gain: a.gsf.tilt_gain,
+            tilt_noise_factor: a.gsf.tilt_noise_factor,
+            // Degrees written as in the file (a radian round trip is not exact).
+            handover_std_deg: 3.0,
+            handover_hold_s: a.handover_hold_s,
+            handover_max_drift_deg: 2.0,
+            handover_sigma_scale: a.handover_sigma_scale,
+            yaw_guess_deg: 0.0,
+            monitor: a.monitor.enabled,
+            disagree_deg: 10.0,
+            disagree_hold_s: a.monitor.disagree_hold_s,
+            sideslip_max_deg: 60.0,
+            sideslip_min_speed_mps: a.monitor.sideslip_min_speed_mps,
+            sideslip_hold_s: a.monitor.sideslip_hold_s,
+            vel_reject_streak: a.monitor.vel_reject_streak,
+            sincos_fine_below_deg: a.sincos.fine_below_deg,
+            sincos_small_angle_below_deg: a.sincos.small_angle_below_deg,
+            sincos_use_velocity: a.sincos.use_velocity,
+        }
+    }
+}
+
+impl AlignSection {
+    pub fn to_align(&self) -> Result<AlignConfig, ConfigError> {
+        let method = match self.method.as_str() {
+            "gsf" => AlignMethod::Gsf,
+            "sincos" => AlignMethod::SinCos,
+            m => {
+                return invalid(format!(
+                    "align.method must be \"gsf\" or \"sincos\", got \"{m}\""
+                ));
+            }
+        };
+        if !(2..=64).contains(&self.hypotheses) {
+            return invalid("align.hypotheses must be 2…64");
+        }
+        let d = AlignConfig::default();
+        Ok(AlignConfig {
+            method,
+            gsf: GsfConfig {
+                n_models: self.hypotheses,
+                accel_noise_mps2: positive("align.accel_noise_mps2", self.accel_noise_mps2)?,
+                gyro_noise_radps: positive("align.gyro_noise_dps", self.gyro_noise_dps)?
+                    .to_radians(),
+                tilt_gain: positive("align.tilt_gain", self.tilt_gain)?,
+                tilt_noise_factor: if self.tilt_noise_factor >= 0.0
+                    && self.tilt_noise_factor.is_finite()
+                {
+                    self.tilt_noise_factor
+                } else {
+                    return invalid("align.tilt_noise_factor must be ≥ 0");
+                },
+                ..d.gsf
+            },
+            sincos: SinCosConfig {
+                fine_below_deg: positive(
+                    "align.sincos_fine_below_deg",
+                    self.sincos_fine_below_deg,
+                )?,
+                small_angle_below_deg: positive(
+                    "align.sincos_small_angle_below_deg",
+                    self.sincos_small_angle_below_deg,
+                )?,
+                use_velocity: self.sincos_use_velocity,
+                ..d.sincos
+            },
+            yaw_guess_rad: if self.yaw_guess_deg.is_finite() {
+                self.yaw_guess_deg.to_radians()
+            } else {
+                return invalid("align.yaw_guess_deg must be finite");
+            },
+            handover_std_rad: positive("align.handover_std_deg", self.handover_std_deg)?
+                .to_radians(),
+            handover_hold_s: positive("align.handover_hold_s", self.handover_hold_s)?,
+            handover_max_drift_rad: positive(
+                "align.handover_max_drift_deg",
+                self.handover_max_drift_deg,
+            )?
+            .to_radians(),
+            handover_sigma_scale: positive(
+                "align.handover_sigma_scale",
+                self.handover_sigma_scale,
+            )?,
+            tilt_sigma_rad: d.tilt_sigma_rad,
+            monitor: MonitorConfig {
+                enabled: self.monitor,
+                disagree_rad: positive("align.disagree_deg", self.disagree_deg)?.to_radians(),
+                disagree_hold_s: positive("align.disagree_hold_s", self.disagree_hold_s)?,
+                sideslip_max_rad: positive("align.sideslip_max_deg", self.sideslip_max_deg)?
+                    .to_radians(),
+                sideslip_min_speed_mps: positive(
+                    "align.sideslip_min_speed_mps",
+                    self.sideslip_min_speed_mps,
+                )?,
+                sideslip_hold_s: positive("align.sideslip_hold_s", self.sideslip_hold_s)?,
+                vel_reject_streak: self.vel_reject_streak.max(1),
+            },
+        })
     }
 }
 
@@ -235,6 +391,7 @@ pub struct Config {
     pub gnss: GnssSection,
     pub filter: FilterSection,
     pub init: InitSection,
+    pub align: AlignSection,
     pub zupt: ZuptSection,
     pub output: OutputSection,
 }
@@ -281,7 +438,8 @@ impl Config {
         let spec = self.imu_spec()?;
         let i = &self.init;
         let yaw_sigma = positive("init.yaw_sigma_deg", i.yaw_sigma_deg)?.to_radians();
-        let yaw = match &i.yaw {
+        let align = self.align.to_align()?;
+        let yaw = match &i.initial_yaw {
             YawSetting::Deg(d) if d.is_finite() => YawInit::Given {
                 yaw_rad: d.to_radians(),
                 sigma_rad: yaw_sigma,
@@ -290,9 +448,10 @@ impl Config {
                 min_speed_mps: positive("init.course_min_speed_mps", i.course_min_speed_mps)?,
                 sigma_rad: yaw_sigma,
             },
+            YawSetting::Word(w) if w == "unknown" => YawInit::Unknown(align),
             other => {
                 return invalid(format!(
-                    "init.yaw must be degrees or \"course\", got {other:?}"
+                    "init.initial_yaw must be \"unknown\", degrees or \"course\", got {other:?}"
                 ));
             }
         };
@@ -342,7 +501,7 @@ impl Config {
             "level" => InitMethod::Level(yaw),
             "given" => {
                 let YawInit::Given { yaw_rad, sigma_rad } = yaw else {
-                    return invalid("init.method = \"given\" needs init.yaw in degrees");
+                    return invalid("init.method = \"given\" needs init.initial_yaw in degrees");
                 };
                 let pos = Geodetic::from_deg(i.lat_deg, i.lon_deg, i.alt_m);
                 if !pos.is_finite() || i.lat_deg.abs() > 90.0 {
@@ -446,8 +605,14 @@ mod tests {
         assert!(e.to_string().contains("filter.states"), "{e}");
         let e = Config::from_toml("[gnss]\nstd_scale = -1\n").unwrap_err();
         assert!(e.to_string().contains("gnss.std_scale"), "{e}");
-        let e = Config::from_toml("[init]\nyaw = \"north-ish\"\n").unwrap_err();
-        assert!(e.to_string().contains("init.yaw"), "{e}");
+        let e = Config::from_toml("[init]\ninitial_yaw = \"north-ish\"\n").unwrap_err();
+        assert!(e.to_string().contains("init.initial_yaw"), "{e}");
+        assert!(matches!(
+            Config::default().to_engine().unwrap().init.method,
+            InitMethod::Level(YawInit::Unknown(_))
+        ));
+        let e = Config::from_toml("[align]\nmethod = \"magic\"\n").unwrap_err();
+        assert!(e.to_string().contains("align.method"), "{e}");
         assert!(Config::from_toml("[nonsense]\nx = 1\n").is_err());
         let c = Config::from_toml("[init]\nyaw = 110.0\n").unwrap();
         assert!(matches!(
@@ -460,6 +625,19 @@ mod tests {
 #[cfg(test)]
 mod file_tests {
     use super::*;
+
+    #[test]
+    fn align_section_defaults_are_the_aligner_defaults() {
+        let a = AlignSection::default().to_align().unwrap();
+        let d = AlignConfig::default();
+        assert!((a.handover_std_rad - d.handover_std_rad).abs() < 1e-12);
+        assert!((a.handover_max_drift_rad - d.handover_max_drift_rad).abs() < 1e-12);
+        assert!((a.monitor.disagree_rad - d.monitor.disagree_rad).abs() < 1e-12);
+        assert!((a.monitor.sideslip_max_rad - d.monitor.sideslip_max_rad).abs() < 1e-12);
+        assert!((a.gsf.gyro_noise_radps - d.gsf.gyro_noise_radps).abs() < 1e-12);
+        assert_eq!(a.gsf.n_models, d.gsf.n_models);
+        assert_eq!(a.method, d.method);
+    }
 
     #[test]
     fn shipped_configs_parse() {

@@ -52,6 +52,9 @@ fn sim_replay_compare_and_determinism() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["summary"]["non_finite_solutions"], 0);
     assert!(v["errors"]["horizontal_m"]["rms"].as_f64().unwrap() < 0.5);
+    // `navfuse sim` starts the heading unknown: the replay aligns it in flight.
+    assert!(v["modes"]["first_aligned_s"].as_f64().is_some(), "{v}");
+    assert!(v["errors_aligned"]["yaw_deg"]["rms"].as_f64().unwrap() < 0.5);
     // The same inputs give bit-identical outputs.
     assert!(replay("sol2.csv").status.success());
     assert_eq!(
@@ -151,4 +154,13 @@ fn missing_files_and_bad_configs_are_clear_errors() {
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("s-turns"));
+    let o = navfuse(&[
+        "sim",
+        "--heading",
+        "sideways",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--heading"));
 }

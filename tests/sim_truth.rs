@@ -14,7 +14,9 @@ fn builtin_flights_match_their_published_figures() {
         let d = traj.duration_s();
         let dist = traj.distance_m();
         println!("{name}: {d:.2} s, {dist:.0} m, {:.2} m/s", dist / d);
-        let e = sc.expect.expect("built-ins state their figures");
+        let Some(e) = sc.expect else {
+            continue;
+        };
         // Within 0.5 % of the seed's figures.
         if (d - e.duration_s).abs() > 0.005 * e.duration_s
             || (dist - e.distance_m).abs() > 0.005 * e.distance_m

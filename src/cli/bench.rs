@@ -2,11 +2,14 @@
 //!
 //! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS, 15 states), as the design
 //!    target states it.
+//!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring).
 //! 2. The full replay from CSV files (parsing included, no solution written).
 //! 3. Peak memory of `navfuse replay` on a log and on one four times as long, each in a child process.
 
 use super::files::{create, peak_rss_kib};
 use navfuse::eval::flight::{engine_config_for_sim, run_flight};
+use navfuse::nav::align::aligner::AlignConfig;
+use navfuse::nav::engine::{InitMethod, YawInit};
 use navfuse::nav::imu_spec::ImuSpec;
 use navfuse::sensors::logs::{GNSS_HEADER, write_gnss_row, write_imu_rates};
 use navfuse::sim::Scenario;
@@ -68,27 +71,33 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         "navfuse bench: {seconds:.0} s survey flight, IMU 200 Hz, GNSS 10 Hz, 15-state filter, mid-grade MEMS"
     );
     let (sc, f) = bench_flight(seconds, 200.0)?;
-    let cfg = engine_config_for_sim(&f.traj, &ImuSpec::mems_mid_grade(), &sc.gnss, 5.0, 5.0, 1);
-    let t0 = f.traj.truth[0].t_s;
-    let mut rates = Vec::new();
-    for _ in 0..repeat {
-        let t = Instant::now();
-        let sum = run_flight(&cfg, t0, &f.imu, &f.gnss, |s| {
-            std::hint::black_box(s);
-        });
-        let wall = t.elapsed().as_secs_f64();
-        rates.push(sum.engine.imu_samples as f64 / wall);
+    let given = engine_config_for_sim(&f.traj, &ImuSpec::mems_mid_grade(), &sc.gnss, 5.0, 5.0, 1);
+    let mut unknown = given;
+    if let InitMethod::Level(y) = &mut unknown.init.method {
+        *y = YawInit::Unknown(AlignConfig::default());
     }
-    let m = median(rates.clone());
-    println!(
-        "  engine (in memory):  median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
-        m,
-        1e6 / m,
-        rates.iter().cloned().fold(f64::INFINITY, f64::min),
-        rates.iter().cloned().fold(0.0, f64::max),
-        repeat,
-        f.imu.len()
-    );
+    let t0 = f.traj.truth[0].t_s;
+    for (label, cfg) in [("heading given", &given), ("heading unknown", &unknown)] {
+        let mut rates = Vec::new();
+        for _ in 0..repeat {
+            let t = Instant::now();
+            let sum = run_flight(cfg, t0, &f.imu, &f.gnss, |s| {
+                std::hint::black_box(s);
+            });
+            let wall = t.elapsed().as_secs_f64();
+            rates.push(sum.engine.imu_samples as f64 / wall);
+        }
+        let m = median(rates.clone());
+        println!(
+            "  engine, {label:<15}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
+            m,
+            1e6 / m,
+            rates.iter().cloned().fold(f64::INFINITY, f64::min),
+            rates.iter().cloned().fold(0.0, f64::max),
+            repeat,
+            f.imu.len()
+        );
+    }
 
     let dir = std::env::temp_dir().join(format!("navfuse-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -101,7 +110,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         rss1 = rss1.max(rss);
     }
     println!(
-        "  replay from CSV:     median {:>10.0} IMU samples/s = {:.3} µs per sample (parsing included, no output)",
+        "  replay from CSV (heading unknown): median {:>10.0} IMU samples/s = {:.3} µs per sample (parsing included, no output)",
         median(csv.clone()),
         1e6 / median(csv)
     );

@@ -1,6 +1,7 @@
 //! Subcommands of the `navfuse` binary.
 
 mod bench;
+mod eval_cmd;
 mod files;
 mod replay_cmd;
 mod sim_cmd;
@@ -36,6 +37,10 @@ pub enum Cmd {
         /// Truth rows per second (0: every IMU sample).
         #[arg(long, default_value_t = 0.0)]
         truth_rate: f64,
+        /// The heading the written config.toml starts with: "unknown" (aligned in flight, the default) or
+        /// "given" (the truth plus an error of σ 5°).
+        #[arg(long, default_value = "unknown")]
+        heading: String,
     },
     /// Stream IMU and GNSS logs through the filter as fast as possible.
     Replay {
@@ -83,6 +88,11 @@ pub enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Evaluations on simulated flights.
+    Eval {
+        #[command(subcommand)]
+        what: EvalCmd,
+    },
     /// Measure replay throughput and memory (prints figures; see also `cargo bench`).
     Bench {
         /// Seconds of simulated flight per run.
@@ -94,6 +104,37 @@ pub enum Cmd {
     },
 }
 
+#[derive(Subcommand, Debug)]
+pub enum EvalCmd {
+    /// Heading convergence from an unknown heading: many seeds, initial error uniform in ±180°.
+    Heading {
+        #[arg(long, default_value = "s-turns")]
+        scenario: String,
+        #[arg(long, default_value_t = 31)]
+        seeds: u64,
+        /// mid (gyro ARW 0.15 °/√h, 3 °/h) or consumer (0.75 °/√h, 10 °/h).
+        #[arg(long, default_value = "mid")]
+        imu_grade: String,
+        /// gsf (default) or sincos (the seed study's filter).
+        #[arg(long, default_value = "gsf")]
+        method: String,
+        /// Number of yaw hypotheses of the GSF bank.
+        #[arg(long)]
+        hypotheses: Option<usize>,
+        /// A config whose [align] table is used.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Allowed latency after the first turn or acceleration [s] (10 mid, 120 consumer).
+        #[arg(long)]
+        within: Option<f64>,
+        #[arg(long)]
+        json: bool,
+        /// Write an SVG of the yaw error of every seed.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim {
@@ -102,7 +143,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             imu,
             truth_rate,
-        } => sim_cmd::sim(&scenario, seed, &out, imu.as_deref(), truth_rate).map(|s| {
+            heading,
+        } => sim_cmd::sim(&scenario, seed, &out, imu.as_deref(), truth_rate, &heading).map(|s| {
             println!("{s}");
         }),
         Cmd::Replay {
@@ -136,5 +178,29 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
         } => sim_cmd::demo(&scenario, seed, out),
         Cmd::Bench { seconds, repeat } => bench::bench(seconds, repeat),
+        Cmd::Eval {
+            what:
+                EvalCmd::Heading {
+                    scenario,
+                    seeds,
+                    imu_grade,
+                    method,
+                    hypotheses,
+                    config,
+                    within,
+                    json,
+                    plot,
+                },
+        } => eval_cmd::heading(eval_cmd::HeadingArgs {
+            scenario,
+            seeds,
+            imu_grade,
+            method,
+            hypotheses,
+            config,
+            within_s: within,
+            json,
+            plot,
+        }),
     }
 }

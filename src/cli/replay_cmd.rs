@@ -5,7 +5,7 @@ use anyhow::Context;
 use navfuse::config::Config;
 use navfuse::eval::compare::{Comparer, Estimate};
 use navfuse::eval::outage::OutageScorer;
-use navfuse::nav::Engine;
+use navfuse::nav::{Engine, Mode};
 use navfuse::replay::{self, OutagePlan};
 use navfuse::sensors::logs::{
     GnssLogReader, ImuLogReader, NavLogReader, REPORT_HEADER, SOLUTION_HEADER, write_report_row,
@@ -28,13 +28,42 @@ pub struct ReplayArgs {
     pub reports: Option<PathBuf>,
 }
 
+/// When the solution left `align` and whether it fell back.
+#[derive(Debug, Default, Serialize)]
+struct ModeTrace {
+    /// Time of the first solution out of mode `align` [s, filter time].
+    first_aligned_s: Option<f64>,
+    /// Switches align → nav/coast/degraded, and back to align (the monitor's fall-backs).
+    aligned_switches: u64,
+    fallbacks_to_align: u64,
+    #[serde(skip)]
+    last: Option<Mode>,
+}
+
+impl ModeTrace {
+    fn push(&mut self, t_s: f64, m: Mode) {
+        match (self.last, m) {
+            (Some(Mode::Align) | None, m) if m != Mode::Align => {
+                self.aligned_switches += 1;
+                self.first_aligned_s.get_or_insert(t_s);
+            }
+            (Some(p), Mode::Align) if p != Mode::Align => self.fallbacks_to_align += 1,
+            _ => {}
+        }
+        self.last = Some(m);
+    }
+}
+
 #[derive(Serialize)]
 struct ReplayOutput<'a> {
     summary: &'a replay::ReplaySummary,
+    modes: &'a ModeTrace,
     wall_time_s: f64,
     imu_samples_per_s: f64,
     peak_rss_kib: Option<u64>,
     errors: Option<navfuse::eval::compare::ErrorReport>,
+    /// The same errors over the epochs out of mode `align` only.
+    errors_aligned: Option<navfuse::eval::compare::ErrorReport>,
     outages: Option<navfuse::eval::outage::OutageReport>,
 }
 
@@ -68,6 +97,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let mut cmp = truth.as_ref().map(|t| Comparer::new(t, 0.0));
+    let mut cmp_aligned = truth.as_ref().map(|t| Comparer::new(t, 0.0));
+    let mut modes = ModeTrace::default();
     let mut outage_scorer = match (&truth, &opts.outages) {
         (Some(t), Some(o)) => Some(OutageScorer::new(t, &o.windows)),
         _ => None,
@@ -113,7 +144,11 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
                 next_out = if period > 0.0 { s.t_s + period } else { s.t_s };
             }
         }
+        modes.push(s.t_s, s.mode);
         if let Some(c) = cmp.as_mut() {
+            c.push(&Estimate::from(s));
+        }
+        if let Some(c) = cmp_aligned.as_mut().filter(|_| s.mode != Mode::Align) {
             c.push(&Estimate::from(s));
         }
         if let Some(o) = outage_scorer.as_mut() {
@@ -131,15 +166,18 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         w.flush().context("writing the reports")?;
     }
     let errors = cmp.map(|c| c.finish());
+    let errors_aligned = cmp_aligned.map(|c| c.finish());
     let outages = outage_scorer.map(|s| s.finish());
     let rate = sum.engine.imu_samples as f64 / wall.max(1e-9);
     if a.json {
         let o = ReplayOutput {
             summary: &sum,
+            modes: &modes,
             wall_time_s: wall,
             imu_samples_per_s: rate,
             peak_rss_kib: peak_rss_kib(),
             errors,
+            errors_aligned,
             outages,
         };
         println!("{}", serde_json::to_string_pretty(&o)?);
@@ -184,12 +222,30 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             .map(|v| v.to_string())
             .unwrap_or_else(|| "?".into())
     );
+    match modes.first_aligned_s {
+        Some(t) => println!(
+            "  mode align → nav at {:.2} s ({:.2} s after the start); {} switch(es) out of align, {} fall-back(s) to align",
+            t,
+            t - sum.first_t_s.unwrap_or(t),
+            modes.aligned_switches,
+            modes.fallbacks_to_align
+        ),
+        None => println!(
+            "  mode stayed align: no heading was found (the flight never turned or accelerated enough)"
+        ),
+    }
     if let Some(e) = &errors {
         println!(
             "errors against {}:",
             a.reference.as_ref().expect("with truth").display()
         );
         print!("{}", e.to_text());
+    }
+    if let (Some(e), Some(_)) = (&errors_aligned, modes.first_aligned_s) {
+        println!(
+            "  once aligned (mode ≠ align, {} epochs): yaw RMS {:.3}° max {:.3}°, horizontal RMS {:.3} m",
+            e.epochs, e.yaw_deg.rms, e.yaw_deg.max, e.horizontal_m.rms
+        );
     }
     if let Some(o) = &outages {
         print!("{}", o.to_text());

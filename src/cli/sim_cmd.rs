@@ -35,7 +35,7 @@ fn imu_override(sc: &mut Scenario, imu: Option<&str>) -> anyhow::Result<()> {
 }
 
 /// The replay configuration that matches a simulated flight.
-fn config_for(sc: &Scenario, yaw_deg: f64) -> anyhow::Result<Config> {
+fn config_for(sc: &Scenario, yaw_deg: Option<f64>) -> anyhow::Result<Config> {
     let mut c = Config {
         imu: Some(match sc.imu_error_model()? {
             ImuErrorModel::Physical(spec) => ImuSpecConfig::from_spec(&spec),
@@ -50,8 +50,12 @@ fn config_for(sc: &Scenario, yaw_deg: f64) -> anyhow::Result<Config> {
     c.gnss.default_std_vel_mps = sc.gnss.std_vel_ned_mps;
     c.init.method = "level".into();
     c.init.level_time_s = level_time_for(sc.still_s);
-    c.init.yaw = YawSetting::Deg(yaw_deg);
-    c.init.yaw_sigma_deg = SIM_YAW_SIGMA_DEG;
+    if let Some(yaw_deg) = yaw_deg {
+        c.init.initial_yaw = YawSetting::Deg(yaw_deg);
+        c.init.yaw_sigma_deg = SIM_YAW_SIGMA_DEG;
+    } else {
+        c.init.initial_yaw = YawSetting::Word("unknown".into());
+    }
     c.to_engine()?;
     Ok(c)
 }
@@ -62,7 +66,13 @@ pub fn sim(
     out: &Path,
     imu: Option<&str>,
     truth_rate: f64,
+    heading: &str,
 ) -> anyhow::Result<String> {
+    let given = match heading {
+        "unknown" => false,
+        "given" => true,
+        other => bail!("--heading must be \"unknown\" or \"given\", not {other:?}"),
+    };
     let mut sc = Scenario::load(scenario)?;
     imu_override(&mut sc, imu)?;
     if !(truth_rate >= 0.0 && truth_rate.is_finite()) {
@@ -96,10 +106,15 @@ pub fn sim(
     }
     w.flush()?;
 
-    let yaw = initial_yaw_guess(&traj, SIM_YAW_SIGMA_DEG, seed).to_degrees();
+    let yaw = given.then(|| initial_yaw_guess(&traj, SIM_YAW_SIGMA_DEG, seed).to_degrees());
     let cfg = config_for(&sc, yaw)?;
+    let heading_note = if given {
+        format!("The initial heading is the truth plus an error drawn with σ {SIM_YAW_SIGMA_DEG}°.")
+    } else {
+        "The heading is unknown at start: the filter aligns it in flight.".to_string()
+    };
     let text = format!(
-        "# Replay configuration for the simulated flight '{}' (seed {seed}), written by `navfuse sim`.\n# The initial heading is the truth plus an error drawn with σ {SIM_YAW_SIGMA_DEG}°.\n{}",
+        "# Replay configuration for the simulated flight '{}' (seed {seed}), written by `navfuse sim`.\n# {heading_note}\n{}",
         sc.name,
         toml::to_string_pretty(&cfg)?
     );
@@ -125,7 +140,7 @@ pub fn demo(scenario: &str, seed: u64, out: Option<PathBuf>) -> anyhow::Result<(
             true,
         ),
     };
-    println!("{}", sim(scenario, seed, &dir, None, 0.0)?);
+    println!("{}", sim(scenario, seed, &dir, None, 0.0, "unknown")?);
     let r = super::replay_cmd::replay(super::replay_cmd::ReplayArgs {
         imu: dir.join("imu.csv"),
         gnss: dir.join("gnss.csv"),

@@ -2,4 +2,6 @@
 
 pub mod compare;
 pub mod flight;
+pub mod heading;
 pub mod outage;
+pub mod plot;

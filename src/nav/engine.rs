@@ -5,6 +5,10 @@
 //!
 //! Pure: no clock, no I/O. Time is the IMU's time base in seconds; GNSS fixes must be on the same base.
 
+use super::align::aligner::{
+    AlignConfig, AlignContext, Aligner, Handover, Monitor, MonitorAction, MonitorStats,
+};
+use super::align::gsf::GsfYaw;
 use super::earth::Geodetic;
 use super::eskf::{
     Eskf, InitialSigma, MeasKind, ProcessModel, RejectReason, SensorErrors, StateStd, UpdateReport,
@@ -14,7 +18,7 @@ use super::gnss::{GnssFix, check_position, check_sigma, check_velocity};
 use super::imu_spec::ImuSpec;
 use super::mech::{EarthAt, ImuIncrement, NavState};
 use super::rotation::{euler_from_quat, quat_from_euler, quat_from_rotvec, wrap_pi};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
 
 /// Navigation mode, as published.
@@ -49,6 +53,8 @@ pub enum YawInit {
     Given { yaw_rad: f64, sigma_rad: f64 },
     /// The GNSS course once the speed exceeds `min_speed_mps` (valid for vehicles without sideslip).
     GnssCourse { min_speed_mps: f64, sigma_rad: f64 },
+    /// Unknown: align in motion (GSF bank, or the seed's sin/cos filter).
+    Unknown(AlignConfig),
 }
 
 /// A complete initial state.
@@ -203,6 +209,8 @@ pub struct Solution {
     /// 1-σ roll, pitch, yaw [rad].
     pub std_euler_rad: Vector3<f64>,
     pub sensor: SensorErrors,
+    /// The GSF bank's composite yaw and variance, while it runs (aligning or monitoring).
+    pub gsf: Option<GsfYaw>,
 }
 
 impl Solution {
@@ -294,6 +302,11 @@ impl Filter {
     pub fn set_gate_probability(&mut self, p: f64) {
         with_filter!(self, f => f.set_gate_probability(p))
     }
+    /// Variance of the heading error (the down component of φ) [rad²].
+    pub fn heading_variance(&self) -> f64 {
+        with_filter!(self, f => f.p[(idx::ATT + 2, idx::ATT + 2)])
+    }
+
     pub fn reset_heading(&mut self, yaw_rad: f64, var: f64) {
         with_filter!(self, f => f.reset_heading(yaw_rad, var))
     }
@@ -390,6 +403,8 @@ enum Phase {
         q_nb: UnitQuaternion<f64>,
         bg_b: Vector3<f64>,
     },
+    /// Levelled, heading unknown: aligning in motion.
+    Aligning(Box<Aligner>),
     Running(Filter),
 }
 
@@ -413,6 +428,8 @@ pub struct Engine {
     reports: VecDeque<UpdateReport>,
     /// Whether the mean rates of the last sample are known (for coasting over gaps).
     last_raw: Option<ImuIncrement>,
+    /// After a GSF hand-over: the bank, watching the main filter's heading.
+    monitor: Option<Monitor>,
 }
 
 const PENDING_MAX: usize = 64;
@@ -438,6 +455,7 @@ impl Engine {
             stats: EngineStats::default(),
             reports: VecDeque::new(),
             last_raw: None,
+            monitor: None,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -707,7 +725,24 @@ impl Engine {
                             bg = mean_w;
                         }
                     }
-                    self.phase = Phase::Heading { q_nb: q, bg_b: bg };
+                    self.phase = match self.cfg.init.method {
+                        InitMethod::Level(YawInit::Unknown(acfg)) => {
+                            let lat = self
+                                .last_fix
+                                .and_then(|f| f.pos)
+                                .map(|p| p.lat_rad)
+                                .unwrap_or(0.0);
+                            Phase::Aligning(Box::new(Aligner::new(
+                                acfg,
+                                self.align_context(),
+                                &q,
+                                &bg,
+                                lat,
+                                inc.t_s,
+                            )))
+                        }
+                        _ => Phase::Heading { q_nb: q, bg_b: bg },
+                    };
                 }
             }
             Phase::Heading { q_nb, bg_b, .. } => {
@@ -727,8 +762,77 @@ impl Engine {
                     *q_nb = quat_from_euler(r0 + k * wrap_pi(roll - r0), p0 + k * (pitch - p0), y0);
                 }
             }
-            Phase::Running(f) => f.predict(inc),
+            Phase::Aligning(a) => a.predict(inc),
+            Phase::Running(f) => {
+                f.predict(inc);
+                if let Some(m) = self.monitor.as_mut() {
+                    m.predict(inc, &f.sensor().bg_b);
+                }
+            }
         }
+    }
+
+    fn align_context(&self) -> AlignContext {
+        let spec = &self.cfg.imu;
+        AlignContext {
+            lever_arm_b: self.cfg.gnss.lever_arm_b,
+            model: ProcessModel::from_spec(spec),
+            gyro_bias_sigma: if self.cfg.init.level_gyro_bias {
+                spec.gyro_bias
+                    .initial_variance()
+                    .sqrt()
+                    .max(crate::nav::earth::OMEGA_IE)
+            } else {
+                spec.gyro_bias.initial_variance().sqrt()
+            },
+            accel_bias_sigma: spec.accel_bias.initial_variance().sqrt(),
+            gyro_scale_sigma: spec.gyro_scale_sigma,
+            accel_scale_sigma: spec.accel_scale_sigma,
+            tilt_sigma_rad: spec
+                .initial_attitude_sigma
+                .unwrap_or(self.cfg.init.tilt_sigma_rad)
+                .max(self.cfg.init.tilt_sigma_rad),
+            vel_sigma_min_mps: self.cfg.init.vel_sigma_mps,
+            pos_sigma_min_m: self.cfg.init.pos_sigma_min_m,
+            cov_interval_s: self.cfg.cov_interval_s,
+            gate: crate::nav::stats::chi2_quantile(3, self.cfg.gate_prob),
+        }
+    }
+
+    /// Starts the main filter from an alignment hand-over.
+    fn start_from(&self, h: Handover) -> Filter {
+        let model = ProcessModel::from_spec(&self.cfg.imu);
+        let mut f = match h {
+            Handover::Sigma { nav, err, sigma } => self.make_filter(nav, err, &sigma),
+            Handover::Covariance(start) => {
+                let spec = &self.cfg.imu;
+                if self.cfg.scale_factor_states {
+                    let mut p = SMatrix::<f64, { idx::N21 }, { idx::N21 }>::zeros();
+                    p.fixed_view_mut::<15, 15>(0, 0).copy_from(&start.p15);
+                    for i in 0..3 {
+                        p[(idx::SG + i, idx::SG + i)] = spec.gyro_scale_sigma.powi(2);
+                        p[(idx::SA + i, idx::SA + i)] = spec.accel_scale_sigma.powi(2);
+                    }
+                    Filter::S21(Box::new(Eskf::with_covariance(
+                        start.nav,
+                        start.err,
+                        p,
+                        model,
+                        self.cfg.cov_interval_s,
+                    )))
+                } else {
+                    Filter::S15(Box::new(Eskf::with_covariance(
+                        start.nav,
+                        start.err,
+                        start.p15,
+                        model,
+                        self.cfg.cov_interval_s,
+                    )))
+                }
+            }
+        };
+        f.set_gate_probability(self.cfg.gate_prob);
+        f
     }
 
     fn gnss_sigmas(&self, fix: &GnssFix) -> (Vector3<f64>, Vector3<f64>) {
@@ -789,8 +893,25 @@ impl Engine {
             .map(|(_, v, s)| (v, s));
         let lever = self.cfg.gnss.lever_arm_b;
         let mut done: Vec<UpdateReport> = Vec::new();
+        if let Phase::Aligning(a) = &mut self.phase {
+            let (reps, handover) = a.on_fix(&fix, &std_p, &std_v);
+            done.extend(reps);
+            if let Some(h) = handover {
+                let filter = self.start_from(h);
+                let old = std::mem::replace(&mut self.phase, Phase::Running(filter));
+                if let Phase::Aligning(a) = old {
+                    self.monitor = a.into_monitor();
+                }
+                self.last_pos_accept_s = Some(fix.t_s);
+            }
+            for r in done {
+                self.report(r);
+            }
+            self.last_fix = Some(fix);
+            return;
+        }
         match &mut self.phase {
-            Phase::Levelling(_) => {}
+            Phase::Levelling(_) | Phase::Aligning(_) => {}
             Phase::Heading { q_nb, bg_b } => {
                 let Some(pos) = fix.pos else {
                     self.last_fix = Some(fix);
@@ -807,7 +928,7 @@ impl Engine {
                         .map(|(v, _)| (v.y.atan2(v.x), (v.x * v.x + v.y * v.y).sqrt()))
                         .filter(|(_, speed)| *speed >= min_speed_mps)
                         .map(|(c, _)| (c, sigma_rad)),
-                    InitMethod::Given(_) => None,
+                    InitMethod::Given(_) | InitMethod::Level(YawInit::Unknown(_)) => None,
                 };
                 if let Some((yaw, yaw_sigma)) = yaw {
                     let (roll, pitch, _) = euler_from_quat(q_nb);
@@ -892,6 +1013,29 @@ impl Engine {
                         } else {
                             self.stats.vel_rejected += 1;
                         }
+                        if let Some(m) = self.monitor.as_mut() {
+                            let lat = filter.nav().pos.lat_rad;
+                            let (_, _, yaw) = euler_from_quat(&filter.nav().q_nb);
+                            // Aided: this epoch's (or a very recent) position fix was accepted.
+                            let aided = self
+                                .last_pos_accept_s
+                                .is_some_and(|t| fix.t_s - t <= self.cfg.coast_after_s);
+                            match m.on_velocity(
+                                fix.t_s,
+                                v,
+                                &std_v,
+                                lat,
+                                yaw,
+                                filter.heading_variance(),
+                                r.accepted,
+                                aided,
+                            ) {
+                                MonitorAction::None | MonitorAction::Distrust => {}
+                                MonitorAction::ResetHeading { yaw_rad, var_rad2 } => {
+                                    filter.reset_heading(yaw_rad, var_rad2)
+                                }
+                            }
+                        }
                         done.push(r);
                     }
                 }
@@ -927,6 +1071,25 @@ impl Engine {
 
     /// The current solution, once navigating.
     pub fn solution(&self) -> Option<Solution> {
+        if let Phase::Aligning(a) = &self.phase {
+            let s = a.snapshot()?;
+            return Some(Solution {
+                t_s: s.t_s,
+                mode: Mode::Align,
+                pos: s.pos,
+                v_n: s.v_n,
+                q_nb: s.q_nb,
+                omega_ib_b: self
+                    .last_raw
+                    .map(|r| r.omega_b() - s.sensor.bg_b)
+                    .unwrap_or_else(Vector3::zeros),
+                std_pos_ned_m: s.std_pos_ned_m,
+                std_v_n_mps: s.std_v_n_mps,
+                std_euler_rad: s.std_euler_rad,
+                sensor: s.sensor,
+                gsf: a.gsf_yaw(),
+            });
+        }
         let Phase::Running(f) = &self.phase else {
             return None;
         };
@@ -938,7 +1101,17 @@ impl Engine {
             .map(|t| nav.t_s - t)
             .unwrap_or(f64::INFINITY);
         let horiz = (std_pos.x * std_pos.x + std_pos.y * std_pos.y).sqrt();
-        let mode = if since > self.cfg.degraded_after_s || horiz > self.cfg.degraded_std_m {
+        let realigning = self.monitor.as_ref().is_some_and(|m| m.realigning());
+        let mut std_euler = std.euler_rad;
+        if realigning {
+            // Distrusted: publish the larger of the two estimators' σ.
+            if let Some(m) = &self.monitor {
+                std_euler.z = std_euler.z.max(m.gsf_yaw().var_rad2.sqrt());
+            }
+        }
+        let mode = if realigning {
+            Mode::Align
+        } else if since > self.cfg.degraded_after_s || horiz > self.cfg.degraded_std_m {
             Mode::Degraded
         } else if since > self.cfg.coast_after_s {
             Mode::Coast
@@ -954,9 +1127,24 @@ impl Engine {
             omega_ib_b: f.omega_ib_b(),
             std_pos_ned_m: std_pos,
             std_v_n_mps: std.vel_ned_mps,
-            std_euler_rad: std.euler_rad,
+            std_euler_rad: std_euler,
             sensor: *f.sensor(),
+            gsf: self.monitor.as_ref().map(|m| m.gsf_yaw()),
         })
+    }
+
+    /// The GSF bank's composite yaw (aligning, or monitoring after hand-over).
+    pub fn gsf_yaw(&self) -> Option<GsfYaw> {
+        match (&self.phase, &self.monitor) {
+            (Phase::Aligning(a), _) => a.gsf_yaw(),
+            (_, Some(m)) => Some(m.gsf_yaw()),
+            _ => None,
+        }
+    }
+
+    /// What the heading monitor did.
+    pub fn monitor_stats(&self) -> Option<MonitorStats> {
+        self.monitor.as_ref().map(|m| m.stats)
     }
 
     /// The current mode (Align until the filter runs).

@@ -1,6 +1,7 @@
 //! The estimator core (pure): earth model, rotations, strapdown mechanization, error-state EKF, GNSS
 //! measurement models, initialization and the navigation engine. See the crate docs for frames.
 
+pub mod align;
 pub mod earth;
 pub mod engine;
 pub mod eskf;

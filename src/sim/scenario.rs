@@ -89,6 +89,12 @@ pub const BUILTIN: &[(&str, &str)] = &[
         "lawnmower",
         include_str!("../../config/scenarios/lawnmower.toml"),
     ),
+    (
+        "no-turn",
+        include_str!("../../config/scenarios/no-turn.toml"),
+    ),
+    ("wind", include_str!("../../config/scenarios/wind.toml")),
+    ("hover", include_str!("../../config/scenarios/hover.toml")),
 ];
 
 /// The names of the built-in scenarios, comma separated.
