@@ -7,6 +7,7 @@
 //! - [`sim`]: motion definition → truth → ideal IMU → error models → noisy IMU and GNSS;
 //! - [`sensors`]: text log readers and writers (bytes in, typed records out);
 //! - [`eval`]: scoring a solution against truth;
+//! - [`io`]: glue that touches files (the study runner) — not part of the pure core;
 //! - [`config`]: TOML files (human units) → typed, validated configuration (SI).
 //!
 //! Frames and units, stated once: body = FRD (x forward, y right, z down); navigation = local NED;
@@ -18,6 +19,7 @@
 
 pub mod config;
 pub mod eval;
+pub mod io;
 pub mod nav;
 pub mod replay;
 pub mod sensors;

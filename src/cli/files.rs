@@ -46,11 +46,4 @@ pub fn read_truth(path: &Path) -> anyhow::Result<(Truth, u64)> {
     Ok((Truth::new(recs), bad))
 }
 
-/// Peak resident memory of this process [KiB], from /proc (Linux).
-pub fn peak_rss_kib() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    s.lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse().ok())
-}
+pub use navfuse::io::peak_rss_kib;

@@ -5,6 +5,7 @@ mod eval_cmd;
 mod files;
 mod replay_cmd;
 mod sim_cmd;
+mod study_cmd;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -93,6 +94,42 @@ pub enum Cmd {
         #[command(subcommand)]
         what: EvalCmd,
     },
+    /// Run a Monte Carlo study (scenarios × parameter sweeps × methods × seeds) and write its report.
+    Study {
+        /// The study file (config/studies/*.toml).
+        #[arg(long)]
+        config: PathBuf,
+        /// Output directory (default out/<study name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Run one slice K/N (0-based) of the runs; also from SLURM_ARRAY_TASK_ID/COUNT or
+        /// JOB_COMPLETION_INDEX + NAVFUSE_SHARD_COUNT.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Continue an interrupted study in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Stop after this many runs (continue with --resume).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Do not write the report at the end.
+        #[arg(long)]
+        no_report: bool,
+        /// Run only run number K and print its CSV row (for reproducing one run).
+        #[arg(long)]
+        run: Option<usize>,
+    },
+    /// Merge study outputs (e.g. shards) and write report.md / report.html.
+    Report {
+        /// Study output directories.
+        dirs: Vec<PathBuf>,
+        /// Where to write the report (default: the first directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure replay throughput and memory (prints figures; see also `cargo bench`).
     Bench {
         /// Seconds of simulated flight per run.
@@ -106,6 +143,21 @@ pub enum Cmd {
 
 #[derive(Subcommand, Debug)]
 pub enum EvalCmd {
+    /// Replay one flight's logs and score it against its truth/reference, with a report.
+    Run {
+        #[arg(long)]
+        imu: PathBuf,
+        #[arg(long)]
+        gnss: PathBuf,
+        /// Truth or reference in the solution/truth CSV format.
+        #[arg(long)]
+        truth: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Directory for report.md, report.html and figures/.
+        #[arg(long, default_value = "out/eval-run")]
+        out: PathBuf,
+    },
     /// Heading convergence from an unknown heading: many seeds, initial error uniform in ±180°.
     Heading {
         #[arg(long, default_value = "s-turns")]
@@ -178,6 +230,42 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
         } => sim_cmd::demo(&scenario, seed, out),
         Cmd::Bench { seconds, repeat } => bench::bench(seconds, repeat),
+        Cmd::Study {
+            config,
+            out,
+            jobs,
+            shard,
+            resume,
+            limit,
+            no_report,
+            run,
+        } => study_cmd::study(study_cmd::StudyArgs {
+            config,
+            out,
+            jobs,
+            shard,
+            resume,
+            limit,
+            no_report,
+            run,
+        }),
+        Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
+        Cmd::Eval {
+            what:
+                EvalCmd::Run {
+                    imu,
+                    gnss,
+                    truth,
+                    config,
+                    out,
+                },
+        } => study_cmd::eval_run(study_cmd::EvalRunArgs {
+            imu,
+            gnss,
+            truth,
+            config,
+            out,
+        }),
         Cmd::Eval {
             what:
                 EvalCmd::Heading {

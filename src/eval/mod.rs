@@ -5,3 +5,6 @@ pub mod flight;
 pub mod heading;
 pub mod outage;
 pub mod plot;
+pub mod report;
+pub mod score;
+pub mod study;

@@ -140,6 +140,42 @@ impl ImuSpec {
         .expect("built-in spec is valid")
     }
 
+    /// A tactical-grade IMU (FOG / high-end MEMS): gyro ARW 0.05 °/√h, bias instability 0.5 °/h;
+    /// accel VRW 0.03 m/s/√h, bias σ 0.3 mg.
+    pub fn tactical_grade() -> ImuSpec {
+        ImuSpecConfig {
+            gyro_arw_deg_per_sqrt_h: Some(PerAxis::All(0.05)),
+            gyro_bias_instability_deg_per_h: Some(0.5),
+            gyro_bias_corr_time_s: Some(3600.0),
+            gyro_bias_initial_deg_per_h: Some(1.0),
+            accel_vrw_mps_per_sqrt_h: Some(PerAxis::All(0.03)),
+            accel_bias_instability_mg: Some(0.02),
+            accel_bias_corr_time_s: Some(3600.0),
+            accel_bias_initial_mg: Some(0.3),
+            ..Default::default()
+        }
+        .to_spec()
+        .expect("built-in spec is valid")
+    }
+
+    /// A navigation-grade IMU (RLG / high-end FOG): gyro ARW 0.003 °/√h, bias instability 0.01 °/h;
+    /// accel VRW 0.005 m/s/√h, bias σ 0.025 mg.
+    pub fn navigation_grade() -> ImuSpec {
+        ImuSpecConfig {
+            gyro_arw_deg_per_sqrt_h: Some(PerAxis::All(0.003)),
+            gyro_bias_instability_deg_per_h: Some(0.01),
+            gyro_bias_corr_time_s: Some(3600.0),
+            gyro_bias_initial_deg_per_h: Some(0.01),
+            accel_vrw_mps_per_sqrt_h: Some(PerAxis::All(0.005)),
+            accel_bias_instability_mg: Some(0.005),
+            accel_bias_corr_time_s: Some(3600.0),
+            accel_bias_initial_mg: Some(0.025),
+            ..Default::default()
+        }
+        .to_spec()
+        .expect("built-in spec is valid")
+    }
+
     /// A perfect IMU (no errors): for truth-consistency tests.
     pub fn perfect() -> ImuSpec {
         ImuSpec {

@@ -1,0 +1,1009 @@
+//! Study and run reports (pure: rows and traces in, text and SVG out). One document model renders to
+//! Markdown (figures as files under `figures/`) and to a self-contained HTML page (figures inline).
+
+use super::plot::{
+    BoxSeries, PlotError, box_stats, boxplot_svg, errors_svg, heading_runs_svg, histogram_svg,
+    map_svg,
+};
+use super::score::{RunScore, TracePoint};
+use super::study::{Columns, RunRow, Study};
+use std::collections::BTreeMap;
+
+/// A block of a document.
+#[derive(Debug, Clone)]
+enum Block {
+    H(u8, String),
+    P(String),
+    Table(Vec<String>, Vec<Vec<String>>),
+    /// Figure file name (in `figures`), caption.
+    Fig(String, String),
+}
+
+/// A rendered report: Markdown, HTML, and the figures (file name, SVG text) the Markdown refers to.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    pub md: String,
+    pub html: String,
+    pub figures: Vec<(String, String)>,
+}
+
+#[derive(Default)]
+struct Doc {
+    blocks: Vec<Block>,
+    figures: Vec<(String, String)>,
+}
+
+impl Doc {
+    fn h(&mut self, l: u8, t: impl Into<String>) {
+        self.blocks.push(Block::H(l, t.into()));
+    }
+    fn p(&mut self, t: impl Into<String>) {
+        self.blocks.push(Block::P(t.into()));
+    }
+    fn table(&mut self, head: &[&str], rows: Vec<Vec<String>>) {
+        self.blocks.push(Block::Table(
+            head.iter().map(|s| s.to_string()).collect(),
+            rows,
+        ));
+    }
+    fn fig(&mut self, name: String, svg: Result<String, PlotError>, caption: impl Into<String>) {
+        match svg {
+            Ok(s) => {
+                self.figures.push((name.clone(), s));
+                self.blocks.push(Block::Fig(name, caption.into()));
+            }
+            Err(e) => self.p(format!("(figure {name} could not be drawn: {e})")),
+        }
+    }
+
+    fn render(self, title: &str) -> Report {
+        let mut md = String::new();
+        let mut html = format!(
+            "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title>\n<style>{}</style></head><body>\n",
+            esc(title),
+            CSS
+        );
+        let svgs: BTreeMap<&str, &str> = self
+            .figures
+            .iter()
+            .map(|(n, s)| (n.as_str(), s.as_str()))
+            .collect();
+        for b in &self.blocks {
+            match b {
+                Block::H(l, t) => {
+                    md.push_str(&format!("{} {t}\n\n", "#".repeat(*l as usize)));
+                    html.push_str(&format!("<h{l}>{}</h{l}>\n", esc(t)));
+                }
+                Block::P(t) => {
+                    md.push_str(&format!("{t}\n\n"));
+                    html.push_str(&format!("<p>{}</p>\n", inline_html(t)));
+                }
+                Block::Table(head, rows) => {
+                    md.push_str(&format!("| {} |\n", head.join(" | ")));
+                    md.push_str(&format!("|{}\n", "---|".repeat(head.len())));
+                    html.push_str("<table><thead><tr>");
+                    for h in head {
+                        html.push_str(&format!("<th>{}</th>", esc(h)));
+                    }
+                    html.push_str("</tr></thead><tbody>\n");
+                    for r in rows {
+                        md.push_str(&format!("| {} |\n", r.join(" | ")));
+                        html.push_str("<tr>");
+                        for c in r {
+                            html.push_str(&format!("<td>{}</td>", inline_html(c)));
+                        }
+                        html.push_str("</tr>\n");
+                    }
+                    html.push_str("</tbody></table>\n");
+                    md.push('\n');
+                }
+                Block::Fig(name, cap) => {
+                    md.push_str(&format!("![{cap}](figures/{name})\n\n*{cap}*\n\n"));
+                    html.push_str(&format!(
+                        "<figure>{}<figcaption>{}</figcaption></figure>\n",
+                        svgs.get(name.as_str()).copied().unwrap_or(""),
+                        esc(cap)
+                    ));
+                }
+            }
+        }
+        html.push_str("</body></html>\n");
+        Report {
+            md,
+            html,
+            figures: self.figures,
+        }
+    }
+}
+
+const CSS: &str = "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}\
+table{border-collapse:collapse;margin:1em 0;font-size:13px}td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}\
+th{background:#eee}td:first-child,th:first-child{text-align:left}figure{display:inline-block;margin:.5em;vertical-align:top}\
+figcaption{font-size:12px;color:#555;max-width:460px}code{background:#f4f4f4;padding:0 3px}";
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// `code` spans and **bold** of the Markdown text, for the HTML.
+fn inline_html(s: &str) -> String {
+    let e = esc(s);
+    let mut out = String::new();
+    for (i, part) in e.split('`').enumerate() {
+        if i % 2 == 1 {
+            out.push_str(&format!("<code>{part}</code>"));
+        } else {
+            for (j, p) in part.split("**").enumerate() {
+                if j % 2 == 1 {
+                    out.push_str(&format!("<b>{p}</b>"));
+                } else {
+                    out.push_str(p);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn fmt(v: Option<f64>) -> String {
+    match v {
+        Some(x) if x.is_finite() => {
+            let a = x.abs();
+            if a == 0.0 {
+                "0".into()
+            } else if !(1e-3..1e5).contains(&a) {
+                format!("{x:.2e}")
+            } else if a < 1.0 {
+                format!("{x:.4}")
+            } else if a < 100.0 {
+                format!("{x:.2}")
+            } else {
+                format!("{x:.0}")
+            }
+        }
+        _ => "–".into(),
+    }
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.filter(|x| x.is_finite())
+        .map(|x| format!("{:.2} %", 100.0 * x))
+        .unwrap_or_else(|| "–".into())
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    box_stats(v).map(|s| s.median)
+}
+
+fn quantile(v: &[f64], p: f64) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    Some(s[((p * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)])
+}
+
+fn slug(s: &str) -> String {
+    s.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect()
+}
+
+/// Representative runs of one scenario, re-run with traces for the per-scenario figures.
+#[derive(Debug, Clone)]
+pub struct ScenarioTraces {
+    pub scenario: String,
+    pub group: String,
+    pub method: String,
+    /// Which case they are (e.g. "central").
+    pub case: String,
+    /// (seed, trace) — the first is drawn on the map and the error figure.
+    pub runs: Vec<(u64, Vec<TracePoint>)>,
+}
+
+/// How a shard ran (from its meta file).
+#[derive(Debug, Clone)]
+pub struct ShardTiming {
+    pub shard: String,
+    pub ran: usize,
+    pub wall_s: f64,
+    pub runs_per_s: f64,
+    pub threads: usize,
+    pub peak_rss_kib: Option<u64>,
+}
+
+/// The values of `col` of the rows (finite only).
+fn col(rows: &[&RunRow], c: &Columns, name: &str) -> Vec<f64> {
+    rows.iter().filter_map(|r| r.get(c, name)).collect()
+}
+
+const HEADING: &str = "rel_heading_mean";
+
+/// The rows of one (group, scenario, parameter), per value in first-appearance order.
+type Sweep<'a> = ((String, String, String), Vec<(String, Vec<&'a RunRow>)>);
+
+/// The study report.
+pub fn study_report(
+    study: &Study,
+    n_runs_total: usize,
+    rows: &[RunRow],
+    timing: &[ShardTiming],
+    traces: &[ScenarioTraces],
+) -> Report {
+    let c = Columns::default();
+    let mut d = Doc::default();
+    d.h(1, format!("Study `{}`", study.name));
+    if !study.description.is_empty() {
+        d.p(study.description.clone());
+    }
+    let diverged = rows.iter().filter(|r| r.diverged(&c)).count();
+    let fc = rows
+        .iter()
+        .filter(|r| r.get(&c, "false_confidence") == Some(1.0))
+        .count();
+    d.p(format!(
+        "{} of {} runs in this report{}; {} seeds per case, methods {}; {} runs flagged **diverged**, {} with a confidently wrong heading (σ_yaw < 2° while the error exceeds 5°). Scores: see the definitions at the end.",
+        rows.len(),
+        n_runs_total,
+        if rows.len() < n_runs_total {
+            format!(" (**{} missing**: shards not merged yet, or an interrupted study)", n_runs_total - rows.len())
+        } else {
+            String::new()
+        },
+        study.seeds,
+        study.methods.join(", "),
+        diverged,
+        fc
+    ));
+    if !timing.is_empty() {
+        d.table(
+            &[
+                "shard",
+                "runs run",
+                "wall time [s]",
+                "runs/s",
+                "threads",
+                "peak memory [MiB]",
+            ],
+            timing
+                .iter()
+                .map(|t| {
+                    vec![
+                        t.shard.clone(),
+                        t.ran.to_string(),
+                        format!("{:.1}", t.wall_s),
+                        format!("{:.1}", t.runs_per_s),
+                        t.threads.to_string(),
+                        t.peak_rss_kib
+                            .map(|k| format!("{:.0}", k as f64 / 1024.0))
+                            .unwrap_or_else(|| "–".into()),
+                    ]
+                })
+                .collect(),
+        );
+    }
+
+    // Group the rows by (group, scenario, param) and value, in first-appearance (= index) order.
+    let mut sweeps: Vec<Sweep> = Vec::new();
+    for r in rows {
+        let k = (r.group.clone(), r.scenario.clone(), r.param.clone());
+        let e = match sweeps.iter_mut().position(|(x, _)| *x == k) {
+            Some(i) => &mut sweeps[i].1,
+            None => {
+                sweeps.push((k, Vec::new()));
+                &mut sweeps.last_mut().expect("pushed").1
+            }
+        };
+        match e.iter_mut().position(|(v, _)| *v == r.value) {
+            Some(i) => e[i].1.push(r),
+            None => e.push((r.value.clone(), vec![r])),
+        }
+    }
+    let central_of = |g: &str, s: &str| -> Vec<&RunRow> {
+        rows.iter()
+            .filter(|r| r.group == g && r.scenario == s && r.param == "central")
+            .collect()
+    };
+
+    seed_comparison(&mut d, &c, rows, &sweeps, &central_of);
+
+    d.h(2, "Which parameters matter most for heading");
+    d.p("For every swept parameter: the median over the seeds of a heading score at each value, and the spread between its best and worst value. Parameters with values at which most runs diverge come first (by that share), then the rest by spread. Grid parameters are ranked by their marginal medians (pooled over the rest of the grid). Two scores: the seed's mean relative heading error (|yaw error| / 180° over the whole run, which the initial transient dominates), and the yaw RMS over the steady window (what a gimbal sees once aligned).".to_string());
+    let share = |rs: &[&RunRow]| {
+        rs.iter().filter(|r| r.diverged(&c)).count() as f64 / rs.len().max(1) as f64
+    };
+    let ndiv = |rs: &[&RunRow]| rs.iter().filter(|r| r.diverged(&c)).count();
+    for (metric, title, as_pct) in [
+        (HEADING, "mean relative heading error", true),
+        ("steady_yaw_deg_rms", "steady yaw RMS [°]", false),
+    ] {
+        let show = |v: Option<f64>| if as_pct { pct(v) } else { fmt(v) };
+        let mut rank: Vec<((f64, f64), Vec<String>)> = Vec::new();
+        for ((g, s, p), vals) in &sweeps {
+            if p == "central" || p == "grid" {
+                continue;
+            }
+            let meds: Vec<(String, Option<f64>, f64)> = vals
+                .iter()
+                .map(|(v, rs)| (v.clone(), median(&col(rs, &c, metric)), share(rs)))
+                .collect();
+            let div = vals.iter().map(|(_, rs)| ndiv(rs)).sum();
+            push_rank(&mut rank, g, s, p, &meds, div, &show);
+        }
+        for ((g, s, p), vals) in &sweeps {
+            if p != "grid" {
+                continue;
+            }
+            let div: usize = vals.iter().map(|(_, rs)| ndiv(rs)).sum();
+            for (k, vs) in grid_marginals(vals) {
+                let meds: Vec<(String, Option<f64>, f64)> = vs
+                    .iter()
+                    .map(|(v, rs)| (v.clone(), median(&col(rs, &c, metric)), share(rs)))
+                    .collect();
+                push_rank(&mut rank, g, s, &k, &meds, div, &show);
+            }
+        }
+        rank.sort_by(|a, b| b.0.0.total_cmp(&a.0.0).then(b.0.1.total_cmp(&a.0.1)));
+        d.p(format!("**Ranked by {title}**"));
+        d.table(
+            &[
+                "group",
+                "scenario",
+                "parameter",
+                "best value (median)",
+                "worst value",
+                "spread of medians",
+                "diverged runs",
+            ],
+            rank.into_iter().map(|r| r.1).collect(),
+        );
+    }
+
+    method_table(&mut d, &c, rows);
+
+    d.h(2, "Per parameter");
+    d.p("Boxplots over the seeds of the mean relative heading error against the parameter's value, per method when there are several (log scale; red: diverged runs at that value, which are part of the box when they produced a finite score). For a grid, one boxplot per grid parameter over all combinations of the others. The tables give medians over the seeds.".to_string());
+    let methods: Vec<String> = {
+        let mut m: Vec<String> = Vec::new();
+        for r in rows {
+            if !m.contains(&r.method) {
+                m.push(r.method.clone());
+            }
+        }
+        m
+    };
+    let multi = methods.len() > 1;
+    let boxes_of = |vals: &[(String, Vec<&RunRow>)]| -> Vec<BoxSeries> {
+        let mut out = Vec::new();
+        for (v, rs) in vals {
+            for m in &methods {
+                let rs = by_method(rs, m);
+                if rs.is_empty() {
+                    continue;
+                }
+                let nd = rs.iter().filter(|r| r.diverged(&c)).count();
+                out.push(BoxSeries {
+                    label: if multi {
+                        format!("{}·{m}", short(v))
+                    } else {
+                        short(v)
+                    },
+                    values: col(&rs, &c, HEADING),
+                    note: if nd > 0 {
+                        format!("{nd} div.")
+                    } else {
+                        String::new()
+                    },
+                });
+            }
+        }
+        out
+    };
+    let mut last_group = String::new();
+    for ((g, s, p), vals) in &sweeps {
+        if *g != last_group {
+            d.h(3, format!("Group `{g}`"));
+            last_group = g.clone();
+        }
+        if p == "central" {
+            continue;
+        }
+        if p != "grid" {
+            d.fig(
+                format!("box_{}_{}_{}.svg", slug(g), slug(s), slug(p)),
+                boxplot_svg(
+                    &format!("{s}: {p}"),
+                    p,
+                    "heading error / 180°",
+                    &boxes_of(vals),
+                    true,
+                    1e-5,
+                ),
+                format!("{s}, group {g}: mean relative heading error vs {p}"),
+            );
+        } else {
+            for (k, vs) in &grid_marginals(vals) {
+                d.fig(
+                    format!("box_{}_{}_{}.svg", slug(g), slug(s), slug(k)),
+                    boxplot_svg(
+                        &format!("{s}: {k} (all other grid values)"),
+                        k,
+                        "heading error / 180°",
+                        &boxes_of(vs),
+                        true,
+                        1e-5,
+                    ),
+                    format!("{s}, group {g}: mean relative heading error vs {k}, pooled over the rest of the grid"),
+                );
+            }
+        }
+        let mut table_rows = Vec::new();
+        for (v, rs) in vals {
+            for m in &methods {
+                let rs = by_method(rs, m);
+                if rs.is_empty() {
+                    continue;
+                }
+                table_rows.push(vec![
+                    if v.is_empty() {
+                        "central".into()
+                    } else {
+                        v.replace(';', "; ")
+                    },
+                    m.clone(),
+                    rs.len().to_string(),
+                    fmt(median(&col(&rs, &c, HEADING))),
+                    fmt(median(&col(&rs, &c, "steady_yaw_deg_rms"))),
+                    fmt(median(&col(&rs, &c, "steady_horizontal_m_rms"))),
+                    fmt(median(&col(&rs, &c, "t_converged_s"))),
+                    format!(
+                        "{} / {}",
+                        rs.iter()
+                            .filter(|r| r.get(&c, "t_converged_s").is_some())
+                            .count(),
+                        rs.len()
+                    ),
+                    rs.iter().filter(|r| r.diverged(&c)).count().to_string(),
+                    rs.iter()
+                        .filter(|r| r.get(&c, "false_confidence") == Some(1.0))
+                        .count()
+                        .to_string(),
+                ]);
+            }
+        }
+        d.p(format!("**{s} · {p}**"));
+        d.table(
+            &[
+                "value",
+                "method",
+                "runs",
+                "heading rel. error",
+                "steady yaw RMS [°]",
+                "steady horiz. RMS [m]",
+                "convergence [s]",
+                "converged",
+                "diverged",
+                "false conf.",
+            ],
+            table_rows,
+        );
+    }
+
+    d.h(2, "Heading slope");
+    let slopes: Vec<f64> = rows
+        .iter()
+        .filter(|r| !r.diverged(&c))
+        .filter_map(|r| r.get(&c, "heading_slope_deg_per_min"))
+        .collect();
+    d.p(format!(
+        "The seed's convergence indicator: the least-squares slope of |yaw error| over the last two thirds of each run ({} runs that did not diverge; median {} °/min, 5–95 % {} … {} °/min). Near zero: converged; positive: the heading error grows.",
+        slopes.len(),
+        fmt(median(&slopes)),
+        fmt(quantile(&slopes, 0.05)),
+        fmt(quantile(&slopes, 0.95))
+    ));
+    let lo = quantile(&slopes, 0.01).unwrap_or(-1.0);
+    let hi = quantile(&slopes, 0.99).unwrap_or(1.0);
+    let clipped: Vec<f64> = slopes
+        .iter()
+        .copied()
+        .filter(|x| *x >= lo && *x <= hi)
+        .collect();
+    d.fig(
+        "heading_slope_hist.svg".into(),
+        histogram_svg(
+            "heading-error slope over the last two thirds (1–99 % of runs)",
+            "slope of |yaw error| [deg/min]",
+            &clipped,
+            40,
+        ),
+        "Histogram of the heading-error slope",
+    );
+
+    d.h(2, "Per scenario");
+    for t in traces {
+        scenario_figures(&mut d, &c, rows, t);
+    }
+
+    definitions(&mut d);
+    d.render(&format!("navfuse study {}", study.name))
+}
+
+/// The runs of a grid per value of each grid parameter (pooled over the others).
+fn grid_marginals<'a>(
+    vals: &[(String, Vec<&'a RunRow>)],
+) -> BTreeMap<String, Vec<(String, Vec<&'a RunRow>)>> {
+    let mut marg: BTreeMap<String, Vec<(String, Vec<&RunRow>)>> = BTreeMap::new();
+    for (label, rs) in vals {
+        for kv in label.split(';') {
+            if let Some((k, v)) = kv.split_once('=') {
+                let e = marg.entry(k.to_string()).or_default();
+                match e.iter_mut().position(|(x, _)| x == v) {
+                    Some(i) => e[i].1.extend(rs.iter().copied()),
+                    None => e.push((v.to_string(), rs.clone())),
+                }
+            }
+        }
+    }
+    marg
+}
+
+fn by_method<'a>(rs: &[&'a RunRow], m: &str) -> Vec<&'a RunRow> {
+    rs.iter().copied().filter(|r| r.method == m).collect()
+}
+
+fn short(v: &str) -> String {
+    if v.is_empty() {
+        return "central".into();
+    }
+    match v.parse::<f64>() {
+        Ok(x) => {
+            let a = x.abs();
+            if a != 0.0 && !(1e-2..1e4).contains(&a) {
+                format!("{x:.2e}")
+            } else {
+                format!("{x}").chars().take(8).collect()
+            }
+        }
+        Err(_) => v.chars().take(12).collect(),
+    }
+}
+
+/// One ranked parameter: its values' (label, median, share of diverged runs).
+fn push_rank(
+    rank: &mut Vec<((f64, f64), Vec<String>)>,
+    g: &str,
+    s: &str,
+    p: &str,
+    meds: &[(String, Option<f64>, f64)],
+    diverged: usize,
+    show: &dyn Fn(Option<f64>) -> String,
+) {
+    let ok: Vec<&(String, Option<f64>, f64)> = meds.iter().filter(|m| m.1.is_some()).collect();
+    let best = ok
+        .iter()
+        .min_by(|a, b| a.1.unwrap().total_cmp(&b.1.unwrap()));
+    let by_median = ok
+        .iter()
+        .max_by(|a, b| a.1.unwrap().total_cmp(&b.1.unwrap()));
+    // A value at which most runs diverge is worse than any finite error.
+    let by_divergence = meds
+        .iter()
+        .filter(|m| m.2 >= 0.5)
+        .max_by(|a, b| a.2.total_cmp(&b.2));
+    let (worst, key) = match (by_divergence, by_median) {
+        (Some(w), _) => (
+            format!("{} ({:.0} % diverged)", w.0, 100.0 * w.2),
+            (1.0 + w.2, 0.0),
+        ),
+        (None, Some(w)) => (
+            format!("{} ({})", w.0, show(w.1)),
+            (0.0, w.1.unwrap() - best.and_then(|b| b.1).unwrap_or(0.0)),
+        ),
+        (None, None) => return,
+    };
+    let spread = by_median
+        .zip(best)
+        .map(|(w, b)| w.1.unwrap() - b.1.unwrap());
+    rank.push((
+        key,
+        vec![
+            g.into(),
+            s.into(),
+            format!("`{p}`"),
+            best.map(|b| format!("{} ({})", b.0, show(b.1)))
+                .unwrap_or_else(|| "– (no value converged)".into()),
+            worst,
+            show(spread),
+            diverged.to_string(),
+        ],
+    ));
+}
+
+fn method_table(d: &mut Doc, c: &Columns, rows: &[RunRow]) {
+    d.h(2, "Which method converges best");
+    d.p("Per scenario and alignment method, over all its runs: the share whose |yaw error| fell below the threshold and stayed there, the convergence time, runs with a confidently wrong heading, and diverged runs.".to_string());
+    let mut keys: Vec<(String, String)> = Vec::new();
+    for r in rows {
+        let k = (r.scenario.clone(), r.method.clone());
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    let mut t = Vec::new();
+    let mut best: BTreeMap<String, (f64, String)> = BTreeMap::new();
+    for (s, m) in &keys {
+        let rs: Vec<&RunRow> = rows
+            .iter()
+            .filter(|r| &r.scenario == s && &r.method == m)
+            .collect();
+        let conv = col(&rs, c, "t_converged_s");
+        let rate = conv.len() as f64 / rs.len().max(1) as f64;
+        let e = best.entry(s.clone()).or_insert((-1.0, String::new()));
+        if rate > e.0 {
+            *e = (rate, m.clone());
+        }
+        t.push(vec![
+            s.clone(),
+            m.clone(),
+            rs.len().to_string(),
+            pct(Some(rate)),
+            fmt(median(&conv)),
+            fmt(quantile(&conv, 0.95)),
+            rs.iter()
+                .filter(|r| r.get(c, "false_confidence") == Some(1.0))
+                .count()
+                .to_string(),
+            rs.iter().filter(|r| r.diverged(c)).count().to_string(),
+            fmt(median(&col(&rs, c, "steady_yaw_deg_rms"))),
+        ]);
+    }
+    d.table(
+        &[
+            "scenario",
+            "method",
+            "runs",
+            "converged",
+            "median time [s]",
+            "95 % time [s]",
+            "false conf. runs",
+            "diverged",
+            "steady yaw RMS [°] (median)",
+        ],
+        t,
+    );
+    let methods: Vec<&String> = keys.iter().map(|k| &k.1).collect();
+    if methods.iter().any(|m| *m != methods[0]) {
+        d.p(format!(
+            "Best converging method per scenario: {}.",
+            best.iter()
+                .map(|(s, (r, m))| format!("{s}: {m} ({})", pct(Some(*r))))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ));
+    }
+}
+
+/// The three findings of the seed study, checked against this study's rows where it has them.
+fn seed_comparison<'a>(
+    d: &mut Doc,
+    c: &Columns,
+    rows: &'a [RunRow],
+    sweeps: &[Sweep<'a>],
+    central_of: &dyn Fn(&str, &str) -> Vec<&'a RunRow>,
+) {
+    let mut items = Vec::new();
+    // (1) Central values, trajectories 1 and 3: heading errors of a few percent or less.
+    let mut seen = Vec::new();
+    for r in rows.iter().filter(|r| r.param == "central") {
+        if (r.scenario == "s-turns" || r.scenario == "straight-steps")
+            && !seen.contains(&(r.group.clone(), r.scenario.clone()))
+        {
+            seen.push((r.group.clone(), r.scenario.clone()));
+            let rs = central_of(&r.group, &r.scenario);
+            let m = median(&col(&rs, c, HEADING));
+            let q = quantile(&col(&rs, c, HEADING), 0.95);
+            let agree = m.is_some_and(|m| m < 0.05);
+            items.push(format!(
+                "**Central values, {} (group {})**: median relative heading error {} (95 %: {}). The seed: a few percent or less — {}.",
+                r.scenario,
+                r.group,
+                pct(m),
+                pct(q),
+                if agree { "**agrees**" } else { "**differs**" }
+            ));
+        }
+    }
+    // (2) ×200 GNSS error degrades heading badly.
+    for ((g, s, p), vals) in sweeps {
+        if p != "gnss.obs_error_scale" {
+            continue;
+        }
+        let at = |v: &str| {
+            vals.iter()
+                .find(|(x, _)| x.parse::<f64>().ok() == v.parse::<f64>().ok())
+                .and_then(|(_, rs)| median(&col(rs, c, HEADING)))
+        };
+        if let (Some(a), Some(b)) = (at("1"), at("200")) {
+            let ratio = b / a.max(1e-12);
+            items.push(format!(
+                "**GNSS error ×200, {s} (group {g})**: median relative heading error {} against {} at ×1 (×{:.1}). The seed: ×200 hurts badly — {}.",
+                pct(Some(b)),
+                pct(Some(a)),
+                ratio,
+                if ratio > 2.0 { "**agrees**" } else { "**differs**" }
+            ));
+        }
+    }
+    // (3) Trajectory 2: the central values are not the best.
+    let mut better = Vec::new();
+    let mut checked = false;
+    for ((g, s, p), vals) in sweeps {
+        if s != "semicircle" || p == "central" || p == "grid" {
+            continue;
+        }
+        let cen = median(&col(&central_of(g, s), c, HEADING));
+        let Some(cen) = cen else { continue };
+        checked = true;
+        for (v, rs) in vals {
+            if let Some(m) = median(&col(rs, c, HEADING)) {
+                if m < 0.9 * cen {
+                    better.push(format!(
+                        "`{p}` = {v} ({} vs {})",
+                        pct(Some(m)),
+                        pct(Some(cen))
+                    ));
+                }
+            }
+        }
+    }
+    if checked {
+        items.push(format!(
+            "**Semicircle (trajectory 2)**: values with a median heading error more than 10 % below the central case's: {}. The seed: the central values are not the best there — {}.",
+            if better.is_empty() { "none".to_string() } else { better.join(", ") },
+            if better.is_empty() { "**differs**" } else { "**agrees**" }
+        ));
+    }
+    if !items.is_empty() {
+        d.h(2, "Against the seed study's findings");
+        d.p("Where we differ, the main reason is the filter: ours is a GNSS position + velocity error-state filter with a GSF heading bank (or the sin/cos baseline), not the seed's position-only LargeHeading filter; the seed's GNSS ×k applies here to the velocity σ as well. See the closing notes.".to_string());
+        for i in items {
+            d.p(format!("- {i}"));
+        }
+    }
+}
+
+fn scenario_figures(d: &mut Doc, c: &Columns, rows: &[RunRow], t: &ScenarioTraces) {
+    d.h(
+        3,
+        format!(
+            "{} ({}, {}, group {})",
+            t.scenario, t.case, t.method, t.group
+        ),
+    );
+    if let Some((seed, tr)) = t.runs.first() {
+        let truth: Vec<[f64; 2]> = tr.iter().map(|p| p.truth_ne_m).collect();
+        let est: Vec<[f64; 2]> = tr.iter().map(|p| p.est_ne_m).collect();
+        let base = slug(&format!("{}_{}", t.group, t.scenario));
+        d.fig(
+            format!("map_{base}.svg"),
+            map_svg(&format!("{} — seed {seed}", t.scenario), &truth, &est),
+            format!(
+                "{}: trajectory, truth (black) and estimate (red), seed {seed}",
+                t.scenario
+            ),
+        );
+        let series = error_series(tr);
+        d.fig(
+            format!("errors_{base}.svg"),
+            errors_svg(
+                &format!("{} — errors (red) and ±3σ (blue), seed {seed}", t.scenario),
+                &series,
+            ),
+            format!("{}: errors against time with the filter's ±3σ", t.scenario),
+        );
+        let runs: Vec<Vec<(f64, f64)>> = t
+            .runs
+            .iter()
+            .map(|(_, tr)| {
+                tr.iter()
+                    .map(|p| (p.t_s, p.yaw_err_deg.unwrap_or(f64::NAN)))
+                    .collect()
+            })
+            .collect();
+        d.fig(
+            format!("heading_{base}.svg"),
+            heading_runs_svg(
+                &format!("{}: {} seeds", t.scenario, t.runs.len()),
+                &runs,
+            ),
+            format!(
+                "{}: heading error against time for all {} seeds of the {} case (initial error uniform in ±180° unless set)",
+                t.scenario,
+                t.runs.len(),
+                t.case
+            ),
+        );
+        let mut methods: Vec<String> = Vec::new();
+        for r in rows.iter().filter(|r| r.scenario == t.scenario) {
+            if !methods.contains(&r.method) {
+                methods.push(r.method.clone());
+            }
+        }
+        let boxes: Vec<BoxSeries> = methods
+            .iter()
+            .map(|m| {
+                let rs: Vec<&RunRow> = rows
+                    .iter()
+                    .filter(|r| r.scenario == t.scenario && &r.method == m)
+                    .collect();
+                let v = col(&rs, c, "t_converged_s");
+                BoxSeries {
+                    label: m.clone(),
+                    note: format!("{} never", rs.len() - v.len()),
+                    values: v,
+                }
+            })
+            .collect();
+        d.fig(
+            format!("convergence_{base}.svg"),
+            boxplot_svg(
+                &format!("{}: convergence time per method", t.scenario),
+                "method",
+                "time to |yaw error| < threshold for good [s]",
+                &boxes,
+                false,
+                0.0,
+            ),
+            format!(
+                "{}: convergence-time distribution per method, all runs of the scenario",
+                t.scenario
+            ),
+        );
+    }
+}
+
+/// (t, [err N, E, D, yaw], [σ N, E, D, yaw]) of a trace, NaN where absent.
+fn error_series(trace: &[TracePoint]) -> Vec<(f64, [f64; 4], [f64; 4])> {
+    let nan = f64::NAN;
+    trace
+        .iter()
+        .map(|p| {
+            (
+                p.t_s,
+                [
+                    p.err_ned_m[0],
+                    p.err_ned_m[1],
+                    p.err_ned_m[2],
+                    p.yaw_err_deg.unwrap_or(nan),
+                ],
+                [
+                    p.std_ned_m[0],
+                    p.std_ned_m[1],
+                    p.std_ned_m[2],
+                    p.yaw_std_deg.unwrap_or(nan),
+                ],
+            )
+        })
+        .collect()
+}
+
+fn definitions(d: &mut Doc) {
+    d.h(2, "Definitions");
+    d.p("Errors are estimate − truth at every IMU epoch. **Relative errors** (the seed's): |3-D position error| / the largest distance from the start, |roll| and |pitch| / 90°, |heading| / 180°; mean and σ over the run. **Absolute errors**: horizontal and vertical position, velocity, |roll|, |pitch|, |yaw|: mean, σ, RMS and max over the run (`whole_*`) and over its last two thirds (`steady_*`). **Convergence time**: from the start until |yaw error| stays below the study's threshold to the end. **Heading slope**: least-squares slope of |yaw error| over the last two thirds [°/min]. **Consistency**: share of epochs with N, E, D all within 3σ; the same for yaw; mean position NEES (3 when consistent). **False confidence**: σ_yaw < 2° while the yaw error exceeds 5°. **Diverged**: a non-finite solution, no solution, over 1 % of the IMU samples impossible (the engine rejects them), or a horizontal error beyond max(1 km, 50 × GNSS σ). The per-run CSV holds every score (`runs*.csv`); the code is `src/eval/score.rs`.".to_string());
+}
+
+/// The report of one flight (`navfuse eval run`).
+pub fn run_report(title: &str, score: &RunScore, trace: &[TracePoint]) -> Report {
+    let mut d = Doc::default();
+    d.h(1, title.to_string());
+    let o = |x: Option<super::score::ErrStats>| x;
+    let mut t = Vec::new();
+    for (name, w, s) in [
+        (
+            "horizontal [m]",
+            o(score.whole.horizontal_m),
+            o(score.steady.horizontal_m),
+        ),
+        (
+            "vertical [m]",
+            score.whole.vertical_m,
+            score.steady.vertical_m,
+        ),
+        (
+            "velocity [m/s]",
+            score.whole.velocity_mps,
+            score.steady.velocity_mps,
+        ),
+        ("roll [°]", score.whole.roll_deg, score.steady.roll_deg),
+        ("pitch [°]", score.whole.pitch_deg, score.steady.pitch_deg),
+        ("yaw [°]", score.whole.yaw_deg, score.steady.yaw_deg),
+    ] {
+        t.push(vec![
+            name.to_string(),
+            fmt(w.map(|x| x.mean)),
+            fmt(w.map(|x| x.std)),
+            fmt(w.map(|x| x.rms)),
+            fmt(w.map(|x| x.max)),
+            fmt(s.map(|x| x.rms)),
+            fmt(s.map(|x| x.max)),
+        ]);
+    }
+    d.table(
+        &[
+            "error",
+            "mean",
+            "σ",
+            "RMS",
+            "max",
+            "steady RMS",
+            "steady max",
+        ],
+        t,
+    );
+    d.table(
+        &["score", "value"],
+        vec![
+            vec!["epochs".into(), score.epochs.to_string()],
+            vec![
+                "diverged".into(),
+                if score.diverged {
+                    format!("yes: {}", score.diverged_reason)
+                } else {
+                    "no".into()
+                },
+            ],
+            vec![
+                "relative position error (mean)".into(),
+                pct(score.rel_position.map(|x| x.0)),
+            ],
+            vec![
+                "relative heading error (mean)".into(),
+                pct(score.rel_heading.map(|x| x.0)),
+            ],
+            vec!["convergence time [s]".into(), fmt(score.t_converged_s)],
+            vec!["first out of align [s]".into(), fmt(score.t_nav_s)],
+            vec![
+                "heading slope [°/min]".into(),
+                fmt(score.heading_slope_deg_per_min),
+            ],
+            vec!["final yaw error [°]".into(), fmt(score.final_yaw_error_deg)],
+            vec!["within 3σ (N, E, D)".into(), pct(score.within_3sigma_pos)],
+            vec!["within 3σ (yaw)".into(), pct(score.within_3sigma_yaw)],
+            vec!["position NEES (mean)".into(), fmt(score.nees_pos)],
+            vec![
+                "false-confidence epochs".into(),
+                score.false_confidence_epochs.to_string(),
+            ],
+        ],
+    );
+    let truth: Vec<[f64; 2]> = trace.iter().map(|p| p.truth_ne_m).collect();
+    let est: Vec<[f64; 2]> = trace.iter().map(|p| p.est_ne_m).collect();
+    d.fig(
+        "map.svg".into(),
+        map_svg(title, &truth, &est),
+        "Trajectory: truth/reference (black) and estimate (red)",
+    );
+    let series = error_series(trace);
+    d.fig(
+        "errors.svg".into(),
+        errors_svg(&format!("{title}: errors (red) and ±3σ (blue)"), &series),
+        "Errors against time with the filter's ±3σ",
+    );
+    if trace.iter().any(|p| p.yaw_err_deg.is_some()) {
+        let run: Vec<(f64, f64)> = trace
+            .iter()
+            .map(|p| (p.t_s, p.yaw_err_deg.unwrap_or(f64::NAN)))
+            .collect();
+        d.fig(
+            "heading.svg".into(),
+            heading_runs_svg(title, &[run]),
+            "Heading error against time",
+        );
+    }
+    definitions(&mut d);
+    d.render(title)
+}

@@ -1,0 +1,373 @@
+//! The per-run score of a study (and of `navfuse eval run`): every figure the seed study computed, the
+//! absolute errors, heading convergence and consistency, from one stream of solutions against a truth.
+//!
+//! Definitions (errors are estimate − truth; positions NED metres, attitude wrapped ZYX Euler angles):
+//! - **Relative errors** as the seed defined them: |position error| (3-D) divided by the largest
+//!   distance from the start the truth reaches; |roll| and |pitch| error / 90°; |heading| error / 180°.
+//!   Mean and σ over the run's epochs.
+//! - **Absolute errors**: horizontal and vertical position [m], velocity norm [m/s], |roll|, |pitch|,
+//!   |yaw| [deg]: mean, σ, RMS, max over the whole run and over the *steady window* — the last two
+//!   thirds of the run (the seed's window for its heading slope: the first third is the transient).
+//! - **Heading convergence time**: seconds from the start after which |yaw error| stays below
+//!   `converged_deg` (2°) to the end; none if it never does.
+//! - **Heading slope**: least-squares slope of |yaw error| over the steady window [deg/min] — the seed's
+//!   convergence indicator (≈ 0 converged, > 0 diverging).
+//! - **Consistency**: fraction of epochs whose N, E and D errors all lie within 3σ; the same for yaw;
+//!   the mean position NEES (Σ (e/σ)² over N, E, D with the filter's σ, diagonal; 3 when consistent).
+//! - **False confidence**: epochs reporting σ_yaw < 2° while the yaw error exceeds 5°.
+//! - **Diverged**: a non-finite solution, no solution at all, more than 1 % of the IMU samples rejected
+//!   as impossible, or a horizontal error beyond `diverge_horizontal_m`. A diverged run keeps its
+//!   (finite) scores and carries the flag and the reason.
+
+use super::compare::{Estimate, Truth, epoch_error};
+use crate::nav::Mode;
+use crate::nav::earth::Geodetic;
+use serde::{Deserialize, Serialize};
+
+/// Running mean / σ / RMS / max of one non-negative error.
+#[derive(Debug, Clone, Copy, Default)]
+struct Acc {
+    n: u64,
+    sum: f64,
+    sum2: f64,
+    max: f64,
+}
+
+impl Acc {
+    fn push(&mut self, x: f64) {
+        if x.is_finite() {
+            self.n += 1;
+            self.sum += x;
+            self.sum2 += x * x;
+            self.max = self.max.max(x);
+        }
+    }
+    fn stats(&self) -> Option<ErrStats> {
+        (self.n > 0).then(|| {
+            let n = self.n as f64;
+            let mean = self.sum / n;
+            ErrStats {
+                mean,
+                std: (self.sum2 / n - mean * mean).max(0.0).sqrt(),
+                rms: (self.sum2 / n).sqrt(),
+                max: self.max,
+            }
+        })
+    }
+}
+
+/// Mean, σ, RMS and max of an error magnitude.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ErrStats {
+    pub mean: f64,
+    pub std: f64,
+    pub rms: f64,
+    pub max: f64,
+}
+
+/// The absolute errors of one window.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct WindowErrors {
+    pub horizontal_m: Option<ErrStats>,
+    pub vertical_m: Option<ErrStats>,
+    pub velocity_mps: Option<ErrStats>,
+    pub roll_deg: Option<ErrStats>,
+    pub pitch_deg: Option<ErrStats>,
+    pub yaw_deg: Option<ErrStats>,
+}
+
+/// Everything one run is scored by.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct RunScore {
+    pub epochs: u64,
+    pub diverged: bool,
+    /// Why the run counts as diverged (empty when it does not).
+    pub diverged_reason: String,
+    pub rel_position: Option<(f64, f64)>,
+    pub rel_roll: Option<(f64, f64)>,
+    pub rel_pitch: Option<(f64, f64)>,
+    pub rel_heading: Option<(f64, f64)>,
+    pub whole: WindowErrors,
+    pub steady: WindowErrors,
+    pub t_converged_s: Option<f64>,
+    pub heading_slope_deg_per_min: Option<f64>,
+    pub final_yaw_error_deg: Option<f64>,
+    pub within_3sigma_pos: Option<f64>,
+    pub within_3sigma_yaw: Option<f64>,
+    pub nees_pos: Option<f64>,
+    pub false_confidence_epochs: u64,
+    /// First time out of mode `align`, seconds from the start.
+    pub t_nav_s: Option<f64>,
+    pub imu_rejected: u64,
+    pub non_finite: u64,
+}
+
+/// Thresholds of the score.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreConfig {
+    pub converged_deg: f64,
+    pub confident_deg: f64,
+    pub wrong_deg: f64,
+    pub diverge_horizontal_m: f64,
+    /// Record a trace for plots every this many seconds (0: none).
+    pub trace_interval_s: f64,
+}
+
+impl Default for ScoreConfig {
+    fn default() -> Self {
+        ScoreConfig {
+            converged_deg: 2.0,
+            confident_deg: 2.0,
+            wrong_deg: 5.0,
+            diverge_horizontal_m: 1000.0,
+            trace_interval_s: 0.0,
+        }
+    }
+}
+
+/// One traced epoch (for plots): seconds from the start, truth and estimate NE positions relative to
+/// the truth's start [m], NED error and σ [m], yaw error and σ [deg].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TracePoint {
+    pub t_s: f64,
+    pub truth_ne_m: [f64; 2],
+    pub est_ne_m: [f64; 2],
+    pub err_ned_m: [f64; 3],
+    pub std_ned_m: [f64; 3],
+    pub yaw_err_deg: Option<f64>,
+    pub yaw_std_deg: Option<f64>,
+    pub mode: Mode,
+}
+
+/// Accumulates a [`RunScore`] from a stream of solutions.
+#[derive(Debug, Clone)]
+pub struct RunScorer<'a> {
+    truth: &'a Truth,
+    cfg: ScoreConfig,
+    t_start: f64,
+    steady_from: f64,
+    origin: Option<Geodetic>,
+    max_extent_m: f64,
+    rel: [Acc; 4],
+    whole: [Acc; 6],
+    steady: [Acc; 6],
+    /// The first epoch with |yaw| below the threshold since the last one above it.
+    conv_candidate: Option<f64>,
+    slope: [f64; 5],
+    final_yaw: Option<f64>,
+    within_pos: (u64, u64),
+    within_yaw: (u64, u64),
+    nees: Acc,
+    false_conf: u64,
+    t_nav: Option<f64>,
+    non_finite: u64,
+    max_horizontal: f64,
+    next_trace: f64,
+    pub trace: Vec<TracePoint>,
+}
+
+impl<'a> RunScorer<'a> {
+    /// `span` = (start, end) of the run [s]; the steady window is its last two thirds.
+    pub fn new(truth: &'a Truth, span: (f64, f64), cfg: ScoreConfig) -> Self {
+        let origin = truth.records().first().and_then(|r| r.pos);
+        let max_extent_m = origin
+            .map(|o| {
+                truth
+                    .records()
+                    .iter()
+                    .filter_map(|r| r.pos.map(|p| p.ned_from(&o).norm()))
+                    .fold(0.0, f64::max)
+            })
+            .unwrap_or(0.0);
+        RunScorer {
+            truth,
+            cfg,
+            t_start: span.0,
+            steady_from: span.0 + (span.1 - span.0) / 3.0,
+            origin,
+            max_extent_m,
+            rel: [Acc::default(); 4],
+            whole: [Acc::default(); 6],
+            steady: [Acc::default(); 6],
+            conv_candidate: None,
+            slope: [0.0; 5],
+            final_yaw: None,
+            within_pos: (0, 0),
+            within_yaw: (0, 0),
+            nees: Acc::default(),
+            false_conf: 0,
+            t_nav: None,
+            non_finite: 0,
+            max_horizontal: 0.0,
+            next_trace: f64::NEG_INFINITY,
+            trace: Vec::new(),
+        }
+    }
+
+    pub fn push(&mut self, est: &Estimate, mode: Mode) {
+        let finite = est.pos.is_none_or(|p| p.is_finite())
+            && est.v_n.is_none_or(|v| v.iter().all(|x| x.is_finite()))
+            && est.euler.is_none_or(|v| v.iter().all(|x| x.is_finite()));
+        if !finite {
+            self.non_finite += 1;
+            return;
+        }
+        if mode != Mode::Align && self.t_nav.is_none() {
+            self.t_nav = Some(est.t_s - self.t_start);
+        }
+        let Some(tr) = self.truth.at(est.t_s, 1.0) else {
+            return;
+        };
+        let e = epoch_error(est, &tr);
+        let steady = est.t_s >= self.steady_from;
+        let mut vals = [f64::NAN; 6];
+        if let Some(d) = e.pos_ned_m {
+            let h = (d.x * d.x + d.y * d.y).sqrt();
+            self.max_horizontal = self.max_horizontal.max(h);
+            vals[0] = h;
+            vals[1] = d.z.abs();
+            if self.max_extent_m > 0.0 {
+                self.rel[0].push(d.norm() / self.max_extent_m);
+            }
+            if let Some(s) = est.std_pos_ned_m {
+                if s.iter().all(|v| *v > 0.0 && v.is_finite()) {
+                    self.within_pos.1 += 1;
+                    if (0..3).all(|i| d[i].abs() <= 3.0 * s[i]) {
+                        self.within_pos.0 += 1;
+                    }
+                    self.nees.push((0..3).map(|i| (d[i] / s[i]).powi(2)).sum());
+                }
+            }
+        }
+        if let Some(v) = e.vel_mps {
+            vals[2] = v.norm();
+        }
+        if let Some(a) = e.euler {
+            vals[3] = a.x.to_degrees().abs();
+            vals[4] = a.y.to_degrees().abs();
+            self.rel[1].push(vals[3] / 90.0);
+            self.rel[2].push(vals[4] / 90.0);
+        }
+        let yaw_std = est.std_euler.map(|s| s.z.to_degrees());
+        if let Some(y) = e.yaw {
+            let yd = y.to_degrees();
+            vals[5] = yd.abs();
+            self.rel[3].push(yd.abs() / 180.0);
+            if yd.abs() >= self.cfg.converged_deg {
+                self.conv_candidate = None;
+            } else {
+                self.conv_candidate.get_or_insert(est.t_s);
+            }
+            self.final_yaw = Some(yd);
+            if steady {
+                let x = (est.t_s - self.steady_from) / 60.0;
+                let s = &mut self.slope;
+                s[0] += 1.0;
+                s[1] += x;
+                s[2] += x * x;
+                s[3] += yd.abs();
+                s[4] += x * yd.abs();
+            }
+            if let Some(s) = yaw_std {
+                if s.is_finite() && s > 0.0 {
+                    self.within_yaw.1 += 1;
+                    if yd.abs() <= 3.0 * s {
+                        self.within_yaw.0 += 1;
+                    }
+                    if s < self.cfg.confident_deg && yd.abs() > self.cfg.wrong_deg {
+                        self.false_conf += 1;
+                    }
+                }
+            }
+        }
+        for (i, v) in vals.iter().enumerate() {
+            self.whole[i].push(*v);
+            if steady {
+                self.steady[i].push(*v);
+            }
+        }
+        if self.cfg.trace_interval_s > 0.0 && est.t_s >= self.next_trace {
+            self.next_trace = est.t_s + self.cfg.trace_interval_s - 1e-9;
+            let ne = |p: Option<Geodetic>| match (p, self.origin) {
+                (Some(p), Some(o)) => {
+                    let d = p.ned_from(&o);
+                    [d.x, d.y]
+                }
+                _ => [f64::NAN; 2],
+            };
+            let d = e
+                .pos_ned_m
+                .map(|d| [d.x, d.y, d.z])
+                .unwrap_or([f64::NAN; 3]);
+            let s = est
+                .std_pos_ned_m
+                .map(|s| [s.x, s.y, s.z])
+                .unwrap_or([f64::NAN; 3]);
+            self.trace.push(TracePoint {
+                t_s: est.t_s - self.t_start,
+                truth_ne_m: ne(tr.pos),
+                est_ne_m: ne(est.pos),
+                err_ned_m: d,
+                std_ned_m: s,
+                yaw_err_deg: e.yaw.map(f64::to_degrees),
+                yaw_std_deg: yaw_std,
+                mode,
+            });
+        }
+    }
+
+    /// The score; `imu_samples`/`imu_rejected` from the engine's counters.
+    pub fn finish(self, imu_samples: u64, imu_rejected: u64) -> RunScore {
+        let stats = |a: &[Acc; 6]| WindowErrors {
+            horizontal_m: a[0].stats(),
+            vertical_m: a[1].stats(),
+            velocity_mps: a[2].stats(),
+            roll_deg: a[3].stats(),
+            pitch_deg: a[4].stats(),
+            yaw_deg: a[5].stats(),
+        };
+        let ms = |a: &Acc| a.stats().map(|s| (s.mean, s.std));
+        let epochs = self.whole.iter().map(|a| a.n).max().unwrap_or(0);
+        let t_conv = self.conv_candidate.map(|t| t - self.t_start);
+        let s = &self.slope;
+        let den = s[0] * s[2] - s[1] * s[1];
+        let slope = (s[0] >= 3.0 && den > 0.0).then(|| (s[0] * s[4] - s[1] * s[3]) / den);
+        let frac = |(a, b): (u64, u64)| (b > 0).then(|| a as f64 / b as f64);
+        let total = imu_samples + imu_rejected;
+        let reason = if self.non_finite > 0 {
+            "non-finite solution".to_string()
+        } else if epochs == 0 {
+            "no solution".to_string()
+        } else if total > 0 && imu_rejected as f64 > 0.01 * total as f64 {
+            format!("{imu_rejected} of {total} IMU samples impossible")
+        } else if self.max_horizontal > self.cfg.diverge_horizontal_m {
+            format!(
+                "horizontal error {:.0} m > {:.0} m",
+                self.max_horizontal, self.cfg.diverge_horizontal_m
+            )
+        } else {
+            String::new()
+        };
+        RunScore {
+            epochs,
+            diverged: !reason.is_empty(),
+            diverged_reason: reason,
+            rel_position: ms(&self.rel[0]),
+            rel_roll: ms(&self.rel[1]),
+            rel_pitch: ms(&self.rel[2]),
+            rel_heading: ms(&self.rel[3]),
+            whole: stats(&self.whole),
+            steady: stats(&self.steady),
+            t_converged_s: t_conv,
+            heading_slope_deg_per_min: slope,
+            final_yaw_error_deg: self.final_yaw,
+            within_3sigma_pos: frac(self.within_pos),
+            within_3sigma_yaw: frac(self.within_yaw),
+            nees_pos: self.nees.stats().map(|s| s.mean),
+            false_confidence_epochs: self.false_conf,
+            t_nav_s: self.t_nav,
+            imu_rejected,
+            non_finite: self.non_finite,
+        }
+    }
+}
