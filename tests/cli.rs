@@ -164,3 +164,45 @@ fn missing_files_and_bad_configs_are_clear_errors() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--heading"));
 }
+
+#[test]
+fn decode_turns_receiver_logs_into_the_gnss_csv() {
+    let logs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gpsd-logs");
+    assert!(
+        logs.exists(),
+        "the gpsd logs are missing: expected {}",
+        logs.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("g.csv");
+    let o = navfuse(&[
+        "decode",
+        &p(&logs, "greis-binary.log"),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("44 fixes written"));
+    // The CSV reads back as GNSS fixes on GPS time of week, with ECEF-derived velocity and SG σ.
+    let fixes: Vec<_> = navfuse::sensors::logs::GnssLogReader::new(std::io::BufReader::new(
+        std::fs::File::open(&out).unwrap(),
+    ))
+    .unwrap()
+    .map(|r| r.unwrap())
+    .collect();
+    assert_eq!(fixes.len(), 44);
+    assert!(
+        fixes
+            .iter()
+            .all(|f| f.pos.is_some() && f.v_n.is_some() && f.std_pos_ned_m.is_some())
+    );
+    assert!(
+        fixes
+            .windows(2)
+            .all(|w| (w[1].t_s - w[0].t_s - 0.25).abs() < 1e-6),
+        "4 Hz epochs"
+    );
+    let o = navfuse(&["decode", &p(&logs, "garmin15x.log"), "--protocol", "sirf"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--protocol"));
+}

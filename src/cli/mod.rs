@@ -1,6 +1,7 @@
 //! Subcommands of the `navfuse` binary.
 
 mod bench;
+mod decode_cmd;
 mod eval_cmd;
 mod files;
 mod replay_cmd;
@@ -121,6 +122,29 @@ pub enum Cmd {
         /// Run only run number K and print its CSV row (for reproducing one run).
         #[arg(long)]
         run: Option<usize>,
+    },
+    /// Turn a raw receiver or IMU log into the CSV of FORMATS.md (GNSS: time of validity as GPS
+    /// seconds of week), printing what was decoded, skipped and rejected.
+    Decode {
+        file: PathBuf,
+        /// auto (NMEA + UBX + GREIS mixed), nmea, ubx, greis; or an IMU protocol: std, xsens, navfuse.
+        #[arg(long, default_value = "auto")]
+        protocol: String,
+        /// CSV to write (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// UTC date (YYYY-MM-DD) for NMEA streams that carry no date (no RMC/ZDA).
+        #[arg(long)]
+        date: Option<String>,
+        /// Unit of the .std angle increments (× 0.1): arcsec, urad, mdeg.
+        #[arg(long, default_value = "arcsec")]
+        std_angle_unit: String,
+        /// Also write receiver-blended (u-blox HNR) solutions.
+        #[arg(long)]
+        include_blended: bool,
+        /// Horizontal velocity σ written where the receiver gives none (NMEA) [m/s].
+        #[arg(long, default_value_t = 0.1)]
+        vel_std: f64,
     },
     /// Merge study outputs (e.g. shards) and write report.md / report.html.
     Report {
@@ -250,6 +274,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             run,
         }),
         Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
+        Cmd::Decode {
+            file,
+            protocol,
+            out,
+            date,
+            std_angle_unit,
+            include_blended,
+            vel_std,
+        } => decode_cmd::decode(decode_cmd::DecodeArgs {
+            file,
+            protocol,
+            out,
+            date,
+            std_angle_unit,
+            include_blended,
+            default_vel_std_mps: vel_std,
+        }),
         Cmd::Eval {
             what:
                 EvalCmd::Run {
