@@ -19,6 +19,7 @@
 
 pub mod config;
 pub mod eval;
+pub mod fuse;
 pub mod io;
 pub mod nav;
 pub mod replay;

@@ -87,6 +87,73 @@ pub struct Heading {
     pub mode: Mode,
 }
 
+/// One sensor port in [`Health`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PortHealth {
+    pub name: String,
+    /// `imu` or `gnss`.
+    pub kind: String,
+    /// The port is open and delivering.
+    pub connected: bool,
+    /// Times the port was lost (unplugged, cable cut) since start.
+    pub lost_count: u32,
+    /// Messages per second over the last health period.
+    pub rate_hz: f32,
+    /// Seconds since the last message; negative: never.
+    pub last_seen_age_s: f32,
+    pub bytes: u64,
+    pub frames: u64,
+    /// Frames with a bad checksum plus malformed ones.
+    pub parse_errors: u64,
+    pub skipped_bytes: u64,
+    /// Samples or fixes refused before the filter: out of order, duplicated, time jumps.
+    pub rejected: u64,
+}
+
+/// Node health, published at 1 Hz.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Health {
+    pub schema: u16,
+    pub seq: u64,
+    pub t_host_ns: u64,
+    pub uptime_s: f64,
+    pub mode: Mode,
+    pub ports: Vec<PortHealth>,
+    /// Latest GNSS fix: quality (`no_fix`, `fix3d`, `dgps`, `rtk_float`, `rtk_fixed`, …), horizontal
+    /// σ [m] (negative: unknown), satellites used.
+    pub gnss_quality: String,
+    pub gnss_std_h_m: f32,
+    pub gnss_num_sv: u32,
+    /// Last test ratios (NIS / gate) of the GNSS position and velocity updates; negative: none yet.
+    pub pos_test_ratio: f32,
+    pub vel_test_ratio: f32,
+    /// Updates accepted / rejected since start.
+    pub updates_accepted: u64,
+    pub updates_rejected: u64,
+    /// IMU samples dropped before the filter (out of order, gaps, impossible values).
+    pub imu_dropped: u64,
+    /// GNSS fixes that arrived too late for the fusion horizon.
+    pub gnss_late: u64,
+    /// Node latency, last byte of an IMU sample in → pose published [µs]: median, 99th percentile,
+    /// max over the last period (negative: no sample).
+    pub latency_p50_us: f32,
+    pub latency_p99_us: f32,
+    pub latency_max_us: f32,
+}
+
+/// The reply of the status queryable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    pub schema: u16,
+    pub node: String,
+    pub version: String,
+    /// A one-line summary of the configuration (ports, filter, alignment).
+    pub config: String,
+    pub uptime_s: f64,
+    pub mode: Mode,
+    pub last_pose: Option<Pose>,
+}
+
 #[derive(Debug, PartialEq, Eq)]
 pub enum DecodeError {
     /// Not a postcard encoding of the type.
@@ -137,6 +204,29 @@ impl Versioned for Pose {
 impl Versioned for Heading {
     fn schema(&self) -> u16 {
         self.schema
+    }
+}
+
+impl Versioned for Health {
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
+impl Versioned for Status {
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
+impl Mode {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Mode::Align => "align",
+            Mode::Nav => "nav",
+            Mode::Coast => "coast",
+            Mode::Degraded => "degraded",
+        }
     }
 }
 

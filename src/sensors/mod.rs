@@ -14,5 +14,6 @@ pub mod logs;
 pub mod nmea;
 pub mod num;
 pub mod stream;
+pub mod synth;
 pub mod table;
 pub mod ubx;
