@@ -22,6 +22,7 @@ pub mod eval;
 pub mod fuse;
 pub mod io;
 pub mod nav;
+pub mod node_config;
 pub mod replay;
 pub mod sensors;
 pub mod sim;

@@ -4,6 +4,7 @@ mod bench;
 mod decode_cmd;
 mod eval_cmd;
 mod files;
+mod node_cmd;
 mod replay_cmd;
 mod sim_cmd;
 mod study_cmd;
@@ -44,12 +45,76 @@ pub enum Cmd {
         #[arg(long, default_value = "unknown")]
         heading: String,
     },
-    /// Stream IMU and GNSS logs through the filter as fast as possible.
+    /// The live node: serial IMU and GNSS → fuser → pose and heading over Zenoh, with recording.
+    Run {
+        /// The node configuration (config/node.toml).
+        #[arg(long)]
+        config: PathBuf,
+        /// Record into this directory instead of `[record] dir` ("" = no recording).
+        #[arg(long)]
+        record_dir: Option<String>,
+    },
+    /// Subscribe to a node's poses, headings and health over Zenoh and print them.
+    Echo {
+        /// Key expression (default navfuse/<node>/**).
+        #[arg(long)]
+        key: Option<String>,
+        /// Node name (default: every node).
+        #[arg(long)]
+        node: Option<String>,
+        #[arg(long)]
+        json: bool,
+        /// Stop after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        timeout: Option<f64>,
+        /// Query the node's status instead.
+        #[arg(long)]
+        status: bool,
+        /// A Zenoh json5 configuration (client mode, TLS…).
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+        /// Endpoints to connect to (e.g. tcp/127.0.0.1:7447).
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Do not look for peers by multicast.
+        #[arg(long)]
+        no_scouting: bool,
+    },
+    /// Replay logs: CSV logs through the filter as fast as possible (or onto pseudo-terminals with
+    /// --to-pty), or a raw recording of `navfuse run` (--recording) into the fuser, bit-exact with the
+    /// live run, or onto pseudo-terminals at the recorded pace.
     Replay {
+        #[arg(long, required_unless_present = "recording")]
+        imu: Option<PathBuf>,
+        #[arg(long, required_unless_present = "recording")]
+        gnss: Option<PathBuf>,
+        /// A recording file or directory of `navfuse run`.
+        #[arg(long, conflicts_with_all = ["imu", "gnss"])]
+        recording: Option<PathBuf>,
+        /// With --recording: pace the replay at the recorded time.
         #[arg(long)]
-        imu: PathBuf,
+        realtime: bool,
+        /// Write the sensor bytes onto pseudo-terminals in this directory (links `<port name>`) at the
+        /// logged pace, for a `navfuse run` to read like real ports.
         #[arg(long)]
-        gnss: PathBuf,
+        to_pty: Option<PathBuf>,
+        /// With --recording: the poses as postcard frames (u32 LE length + bytes) to this file.
+        #[arg(long)]
+        poses: Option<PathBuf>,
+        /// With --to-pty and CSV logs: GPS week of the logs' times of week.
+        #[arg(long, default_value_t = 2381)]
+        gps_week: i64,
+        /// With --to-pty and CSV logs: receiver protocol to synthesize (ubx or nmea).
+        #[arg(long, default_value = "ubx")]
+        gnss_format: String,
+        /// With --to-pty and CSV logs: speed-up of the pace (1 = real time).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         #[arg(long)]
         config: Option<PathBuf>,
         /// Solution CSV to write.
@@ -223,25 +288,80 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => sim_cmd::sim(&scenario, seed, &out, imu.as_deref(), truth_rate, &heading).map(|s| {
             println!("{s}");
         }),
+        Cmd::Run { config, record_dir } => node_cmd::run(&config, record_dir),
+        Cmd::Echo {
+            key,
+            node,
+            json,
+            count,
+            timeout,
+            status,
+            zenoh_config,
+            connect,
+            listen,
+            no_scouting,
+        } => node_cmd::echo(node_cmd::EchoArgs {
+            key,
+            node,
+            json,
+            count,
+            status,
+            zenoh_config,
+            connect,
+            listen,
+            no_scouting,
+            timeout_s: timeout,
+        }),
         Cmd::Replay {
             imu,
             gnss,
+            recording,
+            realtime,
+            to_pty,
+            poses,
+            gps_week,
+            gnss_format,
+            speed,
             config,
             out,
             gnss_outages,
             reference,
             json,
             reports,
-        } => replay_cmd::replay(replay_cmd::ReplayArgs {
-            imu,
-            gnss,
-            config,
-            out,
-            gnss_outages,
-            reference,
-            json,
-            reports,
-        }),
+        } => match (recording, imu, gnss, to_pty) {
+            (Some(recording), _, _, to_pty) => {
+                node_cmd::replay_recording(node_cmd::RecordingArgs {
+                    recording,
+                    realtime,
+                    to_pty,
+                    out,
+                    poses,
+                })
+            }
+            (None, Some(imu), Some(gnss), Some(to_pty)) => {
+                node_cmd::replay_csv_to_pty(node_cmd::CsvPtyArgs {
+                    imu,
+                    gnss,
+                    to_pty,
+                    gps_week,
+                    gnss_format,
+                    speed,
+                })
+            }
+            (None, Some(imu), Some(gnss), None) => replay_cmd::replay(replay_cmd::ReplayArgs {
+                imu,
+                gnss,
+                config,
+                out,
+                gnss_outages,
+                reference,
+                json,
+                reports,
+            }),
+            _ => Err(anyhow::anyhow!(
+                "replay needs --imu and --gnss, or --recording"
+            )),
+        },
         Cmd::Compare {
             solution,
             truth,

@@ -1,0 +1,382 @@
+//! End to end, on real pseudo-terminals and a real Zenoh session (peer mode, scouting off, on
+//! 127.0.0.1): simulated IMU and GNSS bytes written at real pace into PTYs → `navfuse run` → a
+//! subscriber in this process receives the poses; the node's raw recording, replayed through the pure
+//! fuser, gives the same poses bit for bit. A second test unplugs the GNSS port mid-run.
+
+use navfuse::fuse::Output;
+use navfuse::io::pty::FakePort;
+use navfuse_proto::{self as proto, Versioned};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The first `seconds` of the seed's S-turn flight as byte streams: (time s, port 0 imu / 1 gnss,
+/// bytes), and the flight's navigation config.
+fn flight(dir: &Path, seconds: f64) -> Vec<(f64, usize, Vec<u8>)> {
+    let out = dir.join("flight");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .args(["sim", "--scenario", "s-turns", "--seed", "3", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sc = navfuse::sim::Scenario::builtin("s-turns").unwrap();
+    let f = sc.fly(3).unwrap();
+    let mut ev = Vec::new();
+    for (k, inc) in f.imu.iter().enumerate().filter(|(_, i)| i.t_s <= seconds) {
+        ev.push((
+            inc.t_s,
+            0,
+            navfuse::sensors::synth::imu_frame(k as u32, inc),
+        ));
+    }
+    for g in f.gnss.iter().filter(|g| g.t_s <= seconds) {
+        // The receiver's output arrives ~60 ms after its time of validity.
+        ev.push((
+            g.t_s + 0.06,
+            1,
+            navfuse::sensors::synth::nav_pvt(g, 2381, 18, 14),
+        ));
+    }
+    ev.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // The node reports `degraded` after 10 s without GNSS (the default is 30 s).
+    let cfg_path = out.join("config.toml");
+    let mut c = navfuse::config::Config::load(&cfg_path).unwrap();
+    c.filter.degraded_after_s = 10.0;
+    std::fs::write(&cfg_path, toml::to_string_pretty(&c).unwrap()).unwrap();
+    ev
+}
+
+fn node_config(dir: &Path, port: u16) -> PathBuf {
+    let p = dir.join("node.toml");
+    std::fs::write(
+        &p,
+        format!(
+            r#"
+[node]
+name = "e2e"
+navigation = "flight/config.toml"
+gnss_latency_s = 0.06
+[[port]]
+name = "imu"
+path = "pty/imu"
+kind = "imu"
+protocol = "navfuse"
+rate_hz = 100.0
+[[port]]
+name = "gnss"
+path = "pty/gnss"
+kind = "gnss"
+protocol = "auto"
+[zenoh]
+scouting = false
+listen = ["tcp/127.0.0.1:{port}"]
+[record]
+dir = "{}"
+"#,
+            dir.join("rec").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+struct Received {
+    poses: BTreeMap<u64, Vec<u8>>,
+    health: Vec<proto::Health>,
+}
+
+/// Subscribes to the node's pose and health in a background runtime.
+fn subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let got = Arc::new(Mutex::new(Received {
+        poses: BTreeMap::new(),
+        health: Vec::new(),
+    }));
+    let g = got.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    rt.spawn(async move {
+        let z = navfuse::node_config::ZenohSection {
+            config: String::new(),
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            scouting: false,
+        };
+        // The node may not listen yet: retry.
+        let session = loop {
+            match navfuse::io::zenoh_io::open(&z, Path::new(".")).await {
+                Ok(s) => break s,
+                Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+            }
+        };
+        let sub = session.declare_subscriber("navfuse/e2e/**").await.unwrap();
+        ready_tx.send(()).unwrap();
+        while let Ok(s) = sub.recv_async().await {
+            let b = s.payload().to_bytes().to_vec();
+            let k = s.key_expr().as_str().to_string();
+            let mut r = g.lock().unwrap();
+            if k.ends_with("/pose") {
+                if let Ok(p) = proto::Pose::decode(&b) {
+                    r.poses.insert(p.seq, b);
+                }
+            } else if k.ends_with("/health") {
+                if let Ok(h) = proto::Health::decode(&b) {
+                    r.health.push(h);
+                }
+            }
+        }
+    });
+    ready_rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("subscriber up");
+    (got, rt)
+}
+
+fn sleep_until(t0: Instant, s: f64) {
+    let t = t0 + Duration::from_secs_f64(s.max(0.0));
+    let now = Instant::now();
+    if t > now {
+        std::thread::sleep(t - now);
+    }
+}
+
+/// Replays the node's recording through the pure fuser: its poses by sequence number.
+fn replay(dir: &Path) -> BTreeMap<u64, Vec<u8>> {
+    let rec = dir.join("rec");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&rec)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "no recording in {}", rec.display());
+    let mut out = BTreeMap::new();
+    let mut fuser = None;
+    let mut buf = Vec::new();
+    for f in files {
+        let mut rd = navfuse::fuse::record::RecordingReader::new(std::io::BufReader::new(
+            std::fs::File::open(&f).unwrap(),
+        ))
+        .unwrap();
+        let fz = fuser.get_or_insert_with(|| {
+            let cfg = navfuse::node_config::LoadedNode::from_texts(
+                &rd.header.config_toml,
+                &rd.header.navigation_toml,
+            )
+            .unwrap();
+            navfuse::fuse::Fuser::new(cfg.fuser_config().unwrap())
+        });
+        while let Some(r) = rd.next_record().unwrap() {
+            let m = navfuse::io::node::NodeMsg::from_record(r);
+            fz.push(m.as_input(), &mut buf);
+            for o in buf.drain(..) {
+                if let Output::Pose(p) = o {
+                    out.insert(p.seq, p.encode());
+                }
+            }
+        }
+        assert!(!rd.torn_tail, "the node flushed its recording at shutdown");
+    }
+    if let Some(p) = fuser.as_mut().and_then(|f| f.final_pose()) {
+        out.insert(p.seq, p.encode());
+    }
+    out
+}
+
+fn stop(mut child: std::process::Child) {
+    let ok = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            assert!(st.success(), "the node exits 0 on SIGTERM: {st:?}");
+            return;
+        }
+        assert!(Instant::now() < deadline, "the node did not stop");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn start(dir: &Path, port: u16) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .arg("run")
+        .arg("--config")
+        .arg(node_config(dir, port))
+        .current_dir(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .unwrap()
+}
+
+fn compare(got: &BTreeMap<u64, Vec<u8>>, want: &BTreeMap<u64, Vec<u8>>) {
+    assert!(!want.is_empty());
+    let mut same = 0;
+    for (seq, b) in got {
+        let w = want
+            .get(seq)
+            .unwrap_or_else(|| panic!("pose {seq} not in the replay"));
+        assert_eq!(b, w, "pose {seq} differs from the replay");
+        same += 1;
+    }
+    println!(
+        "{same} poses received, {} in the replay: all received equal bit for bit",
+        want.len()
+    );
+    assert!(
+        same as f64 >= 0.95 * want.len() as f64,
+        "{same} of {}",
+        want.len()
+    );
+}
+
+#[test]
+fn ptys_to_node_to_zenoh_and_the_recording_replays_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 20.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let mut ports = [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ];
+    let zport = free_port();
+    let child = start(dir, zport);
+    let (got, _rt) = subscribe(zport);
+    let t0 = Instant::now();
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        ports[*p].write_all(b).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    stop(child);
+    std::thread::sleep(Duration::from_millis(300));
+    let want = replay(dir);
+    let r = got.lock().unwrap();
+    compare(&r.poses, &want);
+    let last = proto::Pose::decode(want.values().last().unwrap()).unwrap();
+    assert_eq!(
+        last.mode,
+        proto::Mode::Degraded,
+        "the last pose at shutdown is degraded"
+    );
+    let nav = r
+        .poses
+        .values()
+        .filter(|b| proto::Pose::decode(b).unwrap().mode == proto::Mode::Nav)
+        .count();
+    assert!(
+        nav > 500,
+        "the heading was found and the node navigates: {nav} nav poses"
+    );
+    assert!(r.health.len() >= 15, "1 Hz health: {}", r.health.len());
+    let h = r.health.last().unwrap();
+    assert!(h.ports.iter().all(|p| p.connected && p.parse_errors == 0));
+    // The node's own latency (last byte in → pose out), over the periods that had IMU samples.
+    let lat: Vec<f32> = r
+        .health
+        .iter()
+        .map(|h| h.latency_p99_us)
+        .filter(|l| *l > 0.0)
+        .collect();
+    assert!(
+        lat.len() >= 10 && lat.iter().all(|l| *l < 20_000.0),
+        "{lat:?}"
+    );
+}
+
+#[test]
+fn an_unplugged_gnss_port_is_reported_the_node_coasts_and_reconnects() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 40.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let gnss_link = dir.join("pty/gnss");
+    let mut imu = FakePort::create(&dir.join("pty/imu")).unwrap();
+    let mut gnss = Some(FakePort::create(&gnss_link).unwrap());
+    let zport = free_port();
+    let child = start(dir, zport);
+    let (got, _rt) = subscribe(zport);
+    let t0 = Instant::now();
+    let (unplug_at, replug_at) = (15.0, 30.0);
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        if *t >= unplug_at && *t < replug_at {
+            if let Some(g) = gnss.take() {
+                g.unplug();
+            }
+        }
+        if *t >= replug_at && gnss.is_none() {
+            gnss = Some(FakePort::create(&gnss_link).unwrap());
+        }
+        match p {
+            0 => imu.write_all(b).unwrap(),
+            _ => {
+                if let Some(g) = gnss.as_mut() {
+                    g.write_all(b).unwrap();
+                }
+            }
+        }
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    stop(child);
+    let r = got.lock().unwrap();
+    let gnss_health: Vec<&proto::PortHealth> = r.health.iter().map(|h| &h.ports[1]).collect();
+    assert!(
+        gnss_health.iter().any(|p| !p.connected),
+        "health reports the loss"
+    );
+    let last = gnss_health.last().unwrap();
+    assert!(
+        last.connected && last.lost_count >= 1,
+        "reconnected: {last:?}"
+    );
+    // Poses kept coming through the gap, coasting and then degraded, and navigate again after it.
+    let modes: Vec<(f64, proto::Mode)> = r
+        .poses
+        .values()
+        .map(|b| proto::Pose::decode(b).unwrap())
+        .map(|p| (p.t_gps_s, p.mode))
+        .collect();
+    let in_gap: Vec<proto::Mode> = modes
+        .iter()
+        .filter(|(t, _)| *t > unplug_at + 1.0 && *t < replug_at - 1.0)
+        .map(|m| m.1)
+        .collect();
+    assert!(
+        in_gap.len() > 1000,
+        "poses during the outage: {}",
+        in_gap.len()
+    );
+    assert!(
+        in_gap.contains(&proto::Mode::Coast),
+        "coast during the outage"
+    );
+    assert!(in_gap.contains(&proto::Mode::Degraded), "then degraded");
+    assert!(
+        modes
+            .iter()
+            .any(|(t, m)| *t > replug_at + 3.0 && *m == proto::Mode::Nav),
+        "back in nav after the port returned"
+    );
+    drop(r);
+    let want = replay(dir);
+    compare(&got.lock().unwrap().poses, &want);
+}
