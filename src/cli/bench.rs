@@ -138,3 +138,233 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// CPU time (user + system) of a process [s], from /proc.
+fn cpu_s(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name (which may contain spaces) in parentheses.
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    let hz: f64 = std::process::Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
+        .unwrap_or(100.0);
+    Some(ticks / hz)
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse().ok())
+}
+
+/// `navfuse bench node`: a 200 Hz IMU and a 10 Hz receiver written in real time into pseudo-terminals,
+/// a `navfuse run` child reading them, a Zenoh subscriber in this process. Latency: from the moment
+/// the last byte of an IMU frame was written to the moment the pose it produced arrived.
+pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
+    use navfuse::io::pty::FakePort;
+    use navfuse_proto::Versioned;
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+    if !(seconds >= 5.0 && seconds.is_finite()) {
+        anyhow::bail!("--seconds must be ≥ 5");
+    }
+    let warmup = 5.0;
+    let sc = survey_pattern(seconds + warmup + 2.0, 200.0)?;
+    let f = sc.fly(1)?;
+    let dir = std::env::temp_dir().join(format!("navfuse-bench-node-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("pty"))?;
+    let zport = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    std::fs::write(
+        dir.join("node.toml"),
+        format!(
+            "[node]\nname = \"bench\"\n[[port]]\nname = \"imu\"\npath = \"pty/imu\"\nkind = \"imu\"\nprotocol = \"navfuse\"\nrate_hz = 200.0\n[[port]]\nname = \"gnss\"\npath = \"pty/gnss\"\nkind = \"gnss\"\n[zenoh]\nscouting = false\nlisten = [\"tcp/127.0.0.1:{zport}\"]\n[record]\ndir = \"\"\n"
+        ),
+    )?;
+    let mut child = std::process::Command::new(std::env::current_exe()?)
+        .args(["run", "--config"])
+        .arg(dir.join("node.toml"))
+        .current_dir(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    let pid = child.id();
+    let mut imu = FakePort::create(&dir.join("pty/imu"))?;
+    let mut gnss = FakePort::create(&dir.join("pty/gnss"))?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let recv: Arc<Mutex<Vec<(Instant, f64)>>> = Arc::new(Mutex::new(Vec::with_capacity(20_000)));
+    let r2 = recv.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    rt.spawn(async move {
+        let z = navfuse::node_config::ZenohSection {
+            config: String::new(),
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![format!("tcp/127.0.0.1:{zport}")],
+            scouting: false,
+        };
+        let session = loop {
+            match navfuse::io::zenoh_io::open(&z, std::path::Path::new(".")).await {
+                Ok(s) => break s,
+                Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+            }
+        };
+        let Ok(sub) = session.declare_subscriber("navfuse/bench/pose").await else {
+            return;
+        };
+        let _ = ready_tx.send(());
+        while let Ok(s) = sub.recv_async().await {
+            let t = Instant::now();
+            if let Ok(p) = navfuse_proto::Pose::decode(&s.payload().to_bytes()) {
+                if let Ok(mut v) = r2.lock() {
+                    v.push((t, p.t_gps_s));
+                }
+            }
+        }
+    });
+    ready_rx
+        .recv_timeout(Duration::from_secs(30))
+        .map_err(|_| anyhow::anyhow!("no Zenoh session with the node"))?;
+    std::thread::sleep(Duration::from_millis(500));
+    let mut writes: Vec<Instant> = Vec::with_capacity(f.imu.len());
+    let t0 = Instant::now();
+    let cpu0 = cpu_s(pid).unwrap_or(0.0);
+    let mut rss_start = None;
+    let (mut i, mut j) = (0, 0);
+    let end = seconds + warmup;
+    let mut t_cpu_start = None;
+    let mut rss_series: Vec<(f64, u64)> = Vec::new();
+    let mut next_rss_t = warmup;
+    while i < f.imu.len() && f.imu[i].t_s < end {
+        let ti = f.imu[i].t_s;
+        let tj = f.gnss.get(j).map(|g| g.t_s + 0.05).unwrap_or(f64::INFINITY);
+        let (t, is_imu) = if ti <= tj { (ti, true) } else { (tj, false) };
+        let target = t0 + Duration::from_secs_f64(t);
+        let now = Instant::now();
+        if target > now {
+            std::thread::sleep(target - now);
+        }
+        if is_imu {
+            imu.write_all(&navfuse::sensors::synth::imu_frame(i as u32, &f.imu[i]))?;
+            writes.push(Instant::now());
+            i += 1;
+        } else {
+            gnss.write_all(&navfuse::sensors::synth::nav_pvt(&f.gnss[j], 2381, 18, 14))?;
+            j += 1;
+        }
+        if t_cpu_start.is_none() && t >= warmup {
+            t_cpu_start = Some((Instant::now(), cpu_s(pid).unwrap_or(cpu0)));
+            rss_start = rss_kib(pid);
+        }
+        // Sample the node's resident memory once per simulated minute, for the soak figure.
+        if t >= next_rss_t {
+            if let Some(r) = rss_kib(pid) {
+                rss_series.push((t, r));
+            }
+            next_rss_t += 60.0;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let (tc0, c0) = t_cpu_start.unwrap_or((t0, cpu0));
+    let cpu = (cpu_s(pid).unwrap_or(c0) - c0) / tc0.elapsed().as_secs_f64();
+    let rss_end = rss_kib(pid);
+    if let Some(r) = rss_end {
+        rss_series.push((end, r));
+    }
+    // The node publishes one last `degraded` pose on shutdown; it is not part of the latency figure.
+    let t_stop = Instant::now();
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status();
+    let _ = child.wait();
+    drop(rt);
+    let recv = recv.lock().map(|v| v.clone()).unwrap_or_default();
+    let t_warm = t0 + Duration::from_secs_f64(warmup);
+    // Pair each pose with the IMU frame it was computed from by its time of validity (the synthetic
+    // receiver's GPS time of week equals the simulation time), not by arrival order, so a late pose
+    // is never credited to a newer frame.
+    let mut lat: Vec<f64> = Vec::new();
+    let mut lat_at: Vec<(f64, f64)> = Vec::new();
+    let mut unmatched = 0usize;
+    for (r, t_gps) in recv.iter().filter(|(r, _)| *r > t_warm && *r < t_stop) {
+        let k = f.imu[..writes.len()].partition_point(|s| s.t_s < *t_gps);
+        let best = [k.saturating_sub(1), k]
+            .into_iter()
+            .filter(|&k| k < writes.len())
+            .min_by(|&a, &b| {
+                (f.imu[a].t_s - t_gps)
+                    .abs()
+                    .total_cmp(&(f.imu[b].t_s - t_gps).abs())
+            });
+        match best {
+            Some(k) if (f.imu[k].t_s - t_gps).abs() < 1e-3 && writes[k] <= *r => {
+                let l = (*r - writes[k]).as_secs_f64() * 1e6;
+                lat.push(l);
+                lat_at.push(((*r - t0).as_secs_f64(), l));
+            }
+            _ => unmatched += 1,
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        lat.get(((p * (lat.len().max(1) - 1) as f64).round()) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    println!(
+        "navfuse bench node: {seconds:.0} s of a 200 Hz IMU (navfuse frames) + 10 Hz u-blox NAV-PVT on pseudo-terminals → navfuse run → Zenoh (peer, tcp/127.0.0.1) → subscriber"
+    );
+    println!(
+        "  latency, last IMU byte written → pose received: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs over {} poses ({} IMU frames written after the {warmup:.0} s warm-up, {unmatched} poses not matched to a frame)",
+        q(0.5),
+        q(0.99),
+        lat.last().copied().unwrap_or(f64::NAN),
+        lat.len(),
+        writes.iter().filter(|w| **w > t_warm).count()
+    );
+    let slow: Vec<String> = lat_at
+        .iter()
+        .filter(|(_, l)| *l > 1000.0)
+        .take(10)
+        .map(|(t, l)| format!("{l:.0} µs at {:.1} s", t - warmup))
+        .collect();
+    println!(
+        "  {} poses over 1 ms{}{}",
+        lat.iter().filter(|l| **l > 1000.0).count(),
+        if slow.is_empty() { "" } else { ": " },
+        slow.join(", ")
+    );
+    println!(
+        "  node CPU {:.2} % of one core; resident memory {} KiB after the warm-up, {} KiB at the end",
+        100.0 * cpu,
+        rss_start
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "?".into()),
+        rss_end.map(|v| v.to_string()).unwrap_or_else(|| "?".into())
+    );
+    if rss_series.len() >= 2 {
+        let min = rss_series.iter().map(|r| r.1).min().unwrap_or(0);
+        let max = rss_series.iter().map(|r| r.1).max().unwrap_or(0);
+        let series: Vec<String> = rss_series
+            .iter()
+            .map(|(t, r)| format!("{:.0}s:{r}", t - warmup))
+            .collect();
+        println!(
+            "  resident memory sampled each minute: min {min} KiB, max {max} KiB (growth {} KiB): {}",
+            max - min,
+            series.join(" ")
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

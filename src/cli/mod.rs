@@ -221,9 +221,14 @@ pub enum Cmd {
     },
     /// Measure replay throughput and memory (prints figures; see also `cargo bench`).
     Bench {
-        /// Seconds of simulated flight per run.
-        #[arg(long, default_value_t = 600.0)]
-        seconds: f64,
+        /// `replay` (default: the filter and CSV replay throughput, memory) or `node` (the live node
+        /// on pseudo-terminals: latency from the last IMU byte written to the pose received over
+        /// Zenoh, CPU and memory).
+        #[arg(default_value = "replay")]
+        what: String,
+        /// Seconds of simulated flight per run (replay; default 600) or of the node run (default 60).
+        #[arg(long)]
+        seconds: Option<f64>,
         /// Repetitions (the median is reported).
         #[arg(long, default_value_t = 5)]
         repeat: usize,
@@ -373,7 +378,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             out,
         } => sim_cmd::demo(&scenario, seed, out),
-        Cmd::Bench { seconds, repeat } => bench::bench(seconds, repeat),
+        Cmd::Bench {
+            what,
+            seconds,
+            repeat,
+        } => match what.as_str() {
+            "replay" => bench::bench(seconds.unwrap_or(600.0), repeat),
+            "node" => bench::bench_node(seconds.unwrap_or(60.0)),
+            w => Err(anyhow::anyhow!("bench {w:?}: replay or node")),
+        },
         Cmd::Study {
             config,
             out,
