@@ -1,15 +1,19 @@
 # navfuse: multi-stage build. Not built here (no Docker engine on the development machines).
 #   docker build -f docker/Dockerfile -t navfuse .
 #   docker run --rm navfuse                      # the demo: simulate + replay the bundled sample flight
+#   docker compose -f docker/compose.yaml up     # zenohd + the node on the replayed sample + a logger
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked --bin navfuse
+RUN cargo build --release --locked -p navfuse -p navfuse-gimbal-example --bins
 
 FROM debian:bookworm-slim
-RUN useradd --system --home /var/lib/navfuse navfuse
-COPY --from=build /src/target/release/navfuse /usr/local/bin/navfuse
+# The node reads serial ports: its user is in dialout, as on the aircraft computer.
+RUN useradd --system --create-home --home-dir /var/lib/navfuse --groups dialout navfuse
+COPY --from=build /src/target/release/navfuse /src/target/release/navfuse-gimbal /usr/local/bin/
 COPY --from=build /src/config /etc/navfuse
+COPY docker/replay-sample.sh /usr/local/bin/navfuse-replay-sample
 USER navfuse
+WORKDIR /var/lib/navfuse
 ENTRYPOINT ["navfuse"]
 CMD ["demo"]

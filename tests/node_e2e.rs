@@ -109,20 +109,12 @@ fn subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
     let g = got.clone();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     rt.spawn(async move {
-        let z = navfuse::node_config::ZenohSection {
-            config: String::new(),
-            mode: "peer".into(),
-            listen: vec![],
-            connect: vec![format!("tcp/127.0.0.1:{port}")],
-            scouting: false,
-        };
-        // The node may not listen yet: retry.
-        let session = loop {
-            match navfuse::io::zenoh_io::open(&z, Path::new(".")).await {
-                Ok(s) => break s,
-                Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
-            }
-        };
+        // The node may not listen yet: retried.
+        let session = navfuse::io::zenoh_io::connect_peer(
+            &format!("tcp/127.0.0.1:{port}"),
+            Duration::from_millis(200),
+        )
+        .await;
         let sub = session.declare_subscriber("navfuse/e2e/**").await.unwrap();
         ready_tx.send(()).unwrap();
         while let Ok(s) = sub.recv_async().await {
@@ -379,4 +371,101 @@ fn an_unplugged_gnss_port_is_reported_the_node_coasts_and_reconnects() {
     drop(r);
     let want = replay(dir);
     compare(&got.lock().unwrap().poses, &want);
+}
+
+/// The Python example subscriber (eclipse-zenoh) against the live node: every pose it prints is the
+/// pose the Rust subscriber received, field for field.
+#[test]
+fn the_python_subscriber_decodes_the_live_poses() {
+    let has_zenoh = std::process::Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        has_zenoh,
+        "python3 with eclipse-zenoh is needed (pip install eclipse-zenoh==1.10.2; .ci/run installs it)"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 8.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let mut ports = [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ];
+    let zport = free_port();
+    let child = start(dir, zport);
+    let (got, _rt) = subscribe(zport);
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/navfuse_subscriber.py");
+    let mut py = std::process::Command::new("python3")
+        .arg(&script)
+        .args(["--connect", &format!("tcp/127.0.0.1:{zport}")])
+        .args(["--key", "navfuse/e2e/pose", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Read its output as it comes (a full pipe would stall it).
+    let mut stdout = py.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stdout, &mut s).unwrap();
+        s
+    });
+    // Wait for "listening on …", then give the session a moment to connect.
+    let mut err = std::io::BufReader::new(py.stderr.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut err, &mut line).unwrap();
+    assert!(line.starts_with("listening on"), "python: {line}");
+    std::thread::sleep(Duration::from_millis(1000));
+    let t0 = Instant::now();
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        ports[*p].write_all(b).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(1000));
+    stop(child);
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = py.kill();
+    let _ = py.wait();
+    let text = reader.join().unwrap();
+    let r = got.lock().unwrap();
+    let mut n = 0;
+    for l in text.lines() {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        let m = &v["msg"];
+        let seq = m["seq"].as_u64().unwrap();
+        let Some(b) = r.poses.get(&seq) else { continue };
+        let p = proto::Pose::decode(b).unwrap();
+        let f32s = |k: &str| -> Vec<f32> {
+            m[k].as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
+        };
+        assert_eq!(m["t_gps_s"].as_f64().unwrap(), p.t_gps_s, "seq {seq}");
+        assert_eq!(m["t_host_ns"].as_u64().unwrap(), p.t_host_ns, "seq {seq}");
+        assert_eq!(m["lat_deg"].as_f64().unwrap(), p.lat_deg, "seq {seq}");
+        assert_eq!(m["lon_deg"].as_f64().unwrap(), p.lon_deg, "seq {seq}");
+        assert_eq!(m["alt_m"].as_f64().unwrap(), p.alt_m, "seq {seq}");
+        assert_eq!(f32s("vel_ned_mps"), p.vel_ned_mps, "seq {seq}");
+        assert_eq!(f32s("q_nb"), p.q_nb, "seq {seq}");
+        assert_eq!(f32s("euler_rad"), p.euler_rad, "seq {seq}");
+        assert_eq!(f32s("omega_b_radps"), p.omega_b_radps, "seq {seq}");
+        assert_eq!(f32s("std_pos_ned_m"), p.std_pos_ned_m, "seq {seq}");
+        assert_eq!(f32s("std_vel_ned_mps"), p.std_vel_ned_mps, "seq {seq}");
+        assert_eq!(f32s("std_euler_rad"), p.std_euler_rad, "seq {seq}");
+        assert_eq!(m["mode"].as_str().unwrap(), p.mode.as_str(), "seq {seq}");
+        n += 1;
+    }
+    println!("the Python subscriber printed {n} poses, each equal to the Rust subscriber's");
+    // The node publishes from the end of its levelling on; nearly all of those poses reach both.
+    assert!(r.poses.len() >= 200, "{} poses", r.poses.len());
+    assert!(
+        n as f64 >= 0.9 * r.poses.len() as f64,
+        "only {n} poses from python (of {} received in Rust)",
+        r.poses.len()
+    );
 }

@@ -206,19 +206,11 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
     let r2 = recv.clone();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     rt.spawn(async move {
-        let z = navfuse::node_config::ZenohSection {
-            config: String::new(),
-            mode: "peer".into(),
-            listen: vec![],
-            connect: vec![format!("tcp/127.0.0.1:{zport}")],
-            scouting: false,
-        };
-        let session = loop {
-            match navfuse::io::zenoh_io::open(&z, std::path::Path::new(".")).await {
-                Ok(s) => break s,
-                Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
-            }
-        };
+        let session = navfuse::io::zenoh_io::connect_peer(
+            &format!("tcp/127.0.0.1:{zport}"),
+            Duration::from_millis(100),
+        )
+        .await;
         let Ok(sub) = session.declare_subscriber("navfuse/bench/pose").await else {
             return;
         };

@@ -229,7 +229,8 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
         let task = PortTask {
             index: i,
             name: p.name.clone(),
-            path: cfg.base_dir.join(&p.path).to_string_lossy().into_owned(),
+            // Like the recording directory, relative to the working directory (as `replay --to-pty DIR`).
+            path: p.path.clone(),
             baud: p.baud,
         };
         tracker.spawn(serial::run(task, tx.clone(), clock, cancel.clone()));

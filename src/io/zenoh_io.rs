@@ -44,3 +44,21 @@ pub fn zenoh_config(z: &ZenohSection, base: &Path) -> Result<zenoh::Config, Zeno
 pub async fn open(z: &ZenohSection, base: &Path) -> Result<zenoh::Session, ZenohError> {
     zenoh::open(zenoh_config(z, base)?).await.map_err(zerr)
 }
+
+/// A peer session with scouting off that connects to `endpoint` (e.g. `tcp/127.0.0.1:7447`), retried
+/// every `retry` until it opens: for tools and tests started before the node listens.
+pub async fn connect_peer(endpoint: &str, retry: std::time::Duration) -> zenoh::Session {
+    let z = ZenohSection {
+        config: String::new(),
+        mode: "peer".into(),
+        listen: vec![],
+        connect: vec![endpoint.to_string()],
+        scouting: false,
+    };
+    loop {
+        match open(&z, Path::new(".")).await {
+            Ok(s) => return s,
+            Err(_) => tokio::time::sleep(retry).await,
+        }
+    }
+}
