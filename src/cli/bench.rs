@@ -247,8 +247,12 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
             std::thread::sleep(target - now);
         }
         if is_imu {
-            imu.write_all(&navfuse::sensors::synth::imu_frame(i as u32, &f.imu[i]))?;
+            let frame = navfuse::sensors::synth::imu_frame(i as u32, &f.imu[i]);
+            // Stamped just before the write (one syscall for the whole frame): a stamp taken after
+            // it could follow the pose's arrival if this thread is preempted, and would understate
+            // the latency; this way preemption can only overstate it.
             writes.push(Instant::now());
+            imu.write_all(&frame)?;
             i += 1;
         } else {
             gnss.write_all(&navfuse::sensors::synth::nav_pvt(&f.gnss[j], 2381, 18, 14))?;
@@ -288,6 +292,9 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
     let mut lat: Vec<f64> = Vec::new();
     let mut lat_at: Vec<(f64, f64)> = Vec::new();
     let mut unmatched = 0usize;
+    // Poses that arrived before their frame's stamp (impossible unless the pairing is wrong).
+    let mut early = 0usize;
+    let mut unmatched_dt: Vec<f64> = Vec::new();
     for (r, t_gps) in recv.iter().filter(|(r, _)| *r > t_warm && *r < t_stop) {
         let k = f.imu[..writes.len()].partition_point(|s| s.t_s < *t_gps);
         let best = [k.saturating_sub(1), k]
@@ -299,12 +306,20 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
                     .total_cmp(&(f.imu[b].t_s - t_gps).abs())
             });
         match best {
-            Some(k) if (f.imu[k].t_s - t_gps).abs() < 1e-3 && writes[k] <= *r => {
+            Some(k) if (f.imu[k].t_s - t_gps).abs() < 1e-3 => {
+                if writes[k] > *r {
+                    early += 1;
+                    continue;
+                }
                 let l = (*r - writes[k]).as_secs_f64() * 1e6;
                 lat.push(l);
                 lat_at.push(((*r - t0).as_secs_f64(), l));
             }
-            _ => unmatched += 1,
+            Some(k) => {
+                unmatched += 1;
+                unmatched_dt.push((f.imu[k].t_s - t_gps).abs() * 1e3);
+            }
+            None => unmatched += 1,
         }
     }
     lat.sort_by(f64::total_cmp);
@@ -317,13 +332,21 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
         "navfuse bench node: {seconds:.0} s of a 200 Hz IMU (navfuse frames) + 10 Hz u-blox NAV-PVT on pseudo-terminals → navfuse run → Zenoh (peer, tcp/127.0.0.1) → subscriber"
     );
     println!(
-        "  latency, last IMU byte written → pose received: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs over {} poses ({} IMU frames written after the {warmup:.0} s warm-up, {unmatched} poses not matched to a frame)",
+        "  latency, last IMU byte written → pose received: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs over {} poses ({} IMU frames written after the {warmup:.0} s warm-up, {unmatched} poses not matched to a frame, {early} before their frame)",
         q(0.5),
         q(0.99),
         lat.last().copied().unwrap_or(f64::NAN),
         lat.len(),
         writes.iter().filter(|w| **w > t_warm).count()
     );
+    if !unmatched_dt.is_empty() {
+        unmatched_dt.sort_by(f64::total_cmp);
+        println!(
+            "  unmatched poses: time of validity {:.3} ms (median) to {:.3} ms (max) from the nearest frame",
+            unmatched_dt[unmatched_dt.len() / 2],
+            unmatched_dt[unmatched_dt.len() - 1]
+        );
+    }
     let slow: Vec<String> = lat_at
         .iter()
         .filter(|(_, l)| *l > 1000.0)
