@@ -9,7 +9,8 @@ RUN cargo build --release --locked -p navfuse -p navfuse-gimbal-example --bins
 
 FROM debian:bookworm-slim
 # The node reads serial ports: its user is in dialout, as on the aircraft computer.
-RUN useradd --system --create-home --home-dir /var/lib/navfuse --groups dialout navfuse
+RUN useradd --system --create-home --home-dir /var/lib/navfuse --groups dialout navfuse \
+ && install -d -o navfuse -g navfuse /var/lib/navfuse/recordings   # a named volume mounted here inherits the owner
 COPY --from=build /src/target/release/navfuse /src/target/release/navfuse-gimbal /usr/local/bin/
 COPY --from=build /src/config /etc/navfuse
 COPY docker/replay-sample.sh /usr/local/bin/navfuse-replay-sample
