@@ -667,17 +667,9 @@ fn ubx_fix(p: &ubx::NavPvt, week: Option<i64>) -> DecodedFix {
         ..Default::default()
     };
     if p.valid_date() && p.valid_time() {
-        f.utc = Some(Utc {
-            date: Date {
-                year: p.year,
-                month: p.month,
-                day: p.day,
-            },
-            seconds_of_day: p.hour as f64 * 3600.0
-                + p.min as f64 * 60.0
-                + p.sec as f64
-                + p.nano_ns as f64 * 1e-9,
-        });
+        f.utc = Some(ubx_utc(
+            p.year, p.month, p.day, p.hour, p.min, p.sec, p.nano_ns,
+        ));
     }
     let fix_ok = p.gnss_fix_ok() && !p.invalid_llh && matches!(p.fix_type, 2..=4);
     f.quality = if !fix_ok {
@@ -713,6 +705,17 @@ fn ubx_fix(p: &ubx::NavPvt, week: Option<i64>) -> DecodedFix {
     f
 }
 
+/// UTC of a u-blox PVT message (NAV-PVT, HNR-PVT): date, time and the signed nanosecond fraction.
+fn ubx_utc(year: u16, month: u8, day: u8, hour: u8, min: u8, sec: u8, nano_ns: i32) -> Utc {
+    Utc {
+        date: Date { year, month, day },
+        seconds_of_day: hour as f64 * 3600.0
+            + min as f64 * 60.0
+            + sec as f64
+            + nano_ns as f64 * 1e-9,
+    }
+}
+
 fn hnr_fix(p: &ubx::HnrPvt, week: Option<i64>) -> DecodedFix {
     let mut f = DecodedFix {
         protocol: Some(Protocol::Ubx),
@@ -722,17 +725,9 @@ fn hnr_fix(p: &ubx::HnrPvt, week: Option<i64>) -> DecodedFix {
         ..Default::default()
     };
     if p.valid & 0x03 == 0x03 {
-        f.utc = Some(Utc {
-            date: Date {
-                year: p.year,
-                month: p.month,
-                day: p.day,
-            },
-            seconds_of_day: p.hour as f64 * 3600.0
-                + p.min as f64 * 60.0
-                + p.sec as f64
-                + p.nano_ns as f64 * 1e-9,
-        });
+        f.utc = Some(ubx_utc(
+            p.year, p.month, p.day, p.hour, p.min, p.sec, p.nano_ns,
+        ));
     }
     let fix_ok = p.flags & 0x01 != 0 && matches!(p.gps_fix, 2..=4);
     f.quality = match (fix_ok, p.gps_fix) {
