@@ -39,7 +39,7 @@ pub struct Mounting {
     pub imu_rpy_deg: [f64; 3],
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Timing {
     /// Added to every IMU time stamp [s] (negative when samples arrive late).
@@ -54,6 +54,26 @@ pub struct Timing {
     /// Centred smoothing of the IMU stamps over ± this many samples (0: off): a local line fit that
     /// removes stamp quantization at the cost of that many samples of delay.
     pub imu_stamp_smoothing: usize,
+    /// Estimate the IMU's latency against GNSS in flight, and correct it (src/nav/timing.rs).
+    pub estimate_imu_latency: bool,
+    /// Estimate the GNSS velocity's time of validity in flight; it replaces
+    /// `gnss.velocity_time_offset_s` once determined.
+    pub estimate_velocity_offset: bool,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        let t = crate::nav::timing::TimingConfig::default();
+        Timing {
+            imu_offset_s: 0.0,
+            gnss_offset_s: 0.0,
+            imu_clock_window_s: 0.0,
+            imu_rate_hz: 0.0,
+            imu_stamp_smoothing: 0,
+            estimate_imu_latency: t.imu_latency,
+            estimate_velocity_offset: t.velocity_offset,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -111,6 +131,8 @@ pub struct FilterSection {
     pub degraded_after_s: f64,
     pub degraded_std_m: f64,
     pub max_imu_gap_s: f64,
+    pub reinit_after_gap_s: f64,
+    pub max_gnss_lead_s: f64,
 }
 
 impl Default for FilterSection {
@@ -131,6 +153,8 @@ impl Default for FilterSection {
             degraded_after_s: d.degraded_after_s,
             degraded_std_m: d.degraded_std_m,
             max_imu_gap_s: d.max_imu_gap_s,
+            reinit_after_gap_s: d.reinit_after_gap_s,
+            max_gnss_lead_s: d.max_gnss_lead_s,
         }
     }
 }
@@ -159,6 +183,9 @@ pub struct InitSection {
     pub tilt_sigma_deg: f64,
     pub vel_sigma_mps: f64,
     pub pos_sigma_min_m: f64,
+    /// No stationary period for this long → start in motion, tilt σ `motion_tilt_sigma_deg`.
+    pub motion_start_after_s: f64,
+    pub motion_tilt_sigma_deg: f64,
     // The state for method = "given".
     pub lat_deg: f64,
     pub lon_deg: f64,
@@ -174,13 +201,15 @@ impl Default for InitSection {
         InitSection {
             method: "level".into(),
             level_time_s: 2.0,
-            level_gyro_bias: false,
+            level_gyro_bias: true,
             initial_yaw: YawSetting::Word("unknown".into()),
             yaw_sigma_deg: 5.0,
             course_min_speed_mps: 3.0,
             tilt_sigma_deg: 0.5,
             vel_sigma_mps: 0.2,
             pos_sigma_min_m: 0.1,
+            motion_start_after_s: 20.0,
+            motion_tilt_sigma_deg: 10.0,
             lat_deg: 0.0,
             lon_deg: 0.0,
             alt_m: 0.0,
@@ -367,6 +396,48 @@ impl Default for ZuptSection {
     }
 }
 
+/// Keeping the filter honest under a wrong IMU model (src/nav/adapt.rs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdaptSection {
+    /// Floor the process noise at the white noise measured on the IMU stream.
+    pub vibration_floor: bool,
+    /// The measurement: blocks of this length …
+    pub vibration_block_s: f64,
+    /// … the largest of this many.
+    pub vibration_blocks: usize,
+    /// Share of the measured density² used as the floor, gyro and accelerometer.
+    pub vibration_gyro_factor: f64,
+    pub vibration_accel_factor: f64,
+    /// Innovation-based scaling of the process / GNSS noise.
+    pub adaptive: bool,
+    pub window: usize,
+    pub max_scale: f64,
+    /// Consecutive rejected fixes, agreeing with each other, that mean divergence …
+    pub diverge_epochs: u32,
+    /// … spanning at least this long.
+    pub diverge_min_s: f64,
+}
+
+impl Default for AdaptSection {
+    fn default() -> Self {
+        let v = crate::nav::adapt::VibrationConfig::default();
+        let a = crate::nav::adapt::AdaptConfig::default();
+        AdaptSection {
+            vibration_floor: v.enabled,
+            vibration_block_s: v.block_s,
+            vibration_blocks: v.blocks,
+            vibration_gyro_factor: v.gyro_factor,
+            vibration_accel_factor: v.accel_factor,
+            adaptive: a.enabled,
+            window: a.window,
+            max_scale: a.max_scale,
+            diverge_epochs: a.diverge_epochs,
+            diverge_min_s: a.diverge_min_s,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputSection {
@@ -393,6 +464,7 @@ pub struct Config {
     pub init: InitSection,
     pub align: AlignSection,
     pub zupt: ZuptSection,
+    pub adapt: AdaptSection,
     pub output: OutputSection,
 }
 
@@ -427,7 +499,7 @@ impl Config {
 
     pub fn imu_spec(&self) -> Result<ImuSpec, ConfigError> {
         match &self.imu {
-            None => Ok(ImuSpec::mems_mid_grade()),
+            None => Ok(ImuSpec::mems_default()),
             Some(c) => Ok(c.to_spec()?),
         }
     }
@@ -472,6 +544,46 @@ impl Config {
         e.degraded_after_s = positive("filter.degraded_after_s", f.degraded_after_s)?;
         e.degraded_std_m = positive("filter.degraded_std_m", f.degraded_std_m)?;
         e.max_imu_gap_s = positive("filter.max_imu_gap_s", f.max_imu_gap_s)?;
+        e.reinit_after_gap_s = positive("filter.reinit_after_gap_s", f.reinit_after_gap_s)?;
+        if e.reinit_after_gap_s < e.max_imu_gap_s {
+            return invalid("filter.reinit_after_gap_s must be ≥ filter.max_imu_gap_s");
+        }
+        e.max_gnss_lead_s = positive("filter.max_gnss_lead_s", f.max_gnss_lead_s)?;
+        e.timing = crate::nav::timing::TimingConfig {
+            imu_latency: self.timing.estimate_imu_latency,
+            velocity_offset: self.timing.estimate_velocity_offset,
+            ..Default::default()
+        };
+        let ad = &self.adapt;
+        let factor = |name: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(v)
+            } else {
+                invalid(format!("{name} must be ≥ 0, got {v}"))
+            }
+        };
+        e.vibration = crate::nav::adapt::VibrationConfig {
+            enabled: ad.vibration_floor,
+            block_s: positive("adapt.vibration_block_s", ad.vibration_block_s)?,
+            blocks: ad.vibration_blocks.max(1),
+            gyro_factor: factor("adapt.vibration_gyro_factor", ad.vibration_gyro_factor)?,
+            accel_factor: factor("adapt.vibration_accel_factor", ad.vibration_accel_factor)?,
+        };
+        if !(ad.max_scale >= 1.0 && ad.max_scale.is_finite()) {
+            return invalid("adapt.max_scale must be ≥ 1");
+        }
+        e.adapt = crate::nav::adapt::AdaptConfig {
+            enabled: ad.adaptive,
+            window: ad.window.max(2),
+            max_scale: ad.max_scale,
+            diverge_epochs: ad.diverge_epochs.max(2),
+            diverge_min_s: if ad.diverge_min_s >= 0.0 && ad.diverge_min_s.is_finite() {
+                ad.diverge_min_s
+            } else {
+                return invalid("adapt.diverge_min_s must be ≥ 0");
+            },
+            ..Default::default()
+        };
         let g = &self.gnss;
         e.gnss = GnssUse {
             lever_arm_b: finite3("gnss.lever_arm_b_m", &g.lever_arm_b_m)?,
@@ -523,7 +635,7 @@ impl Config {
                             i.vel_sigma_mps,
                         )?),
                         att_rad: Vector3::new(tilt, tilt, sigma_rad),
-                        gyro_bias: spec.gyro_bias.initial_variance().sqrt(),
+                        gyro_bias: Vector3::repeat(spec.gyro_bias.initial_variance().sqrt()),
                         accel_bias: spec.accel_bias.initial_variance().sqrt(),
                         gyro_scale: spec.gyro_scale_sigma,
                         accel_scale: spec.accel_scale_sigma,
@@ -543,6 +655,9 @@ impl Config {
             vel_sigma_mps: positive("init.vel_sigma_mps", i.vel_sigma_mps)?,
             pos_sigma_min_m: positive("init.pos_sigma_min_m", i.pos_sigma_min_m)?,
             tilt_sigma_rad: positive("init.tilt_sigma_deg", i.tilt_sigma_deg)?.to_radians(),
+            motion_start_after_s: positive("init.motion_start_after_s", i.motion_start_after_s)?,
+            motion_tilt_sigma_rad: positive("init.motion_tilt_sigma_deg", i.motion_tilt_sigma_deg)?
+                .to_radians(),
         };
         let z = &self.zupt;
         e.zupt = ZuptConfig {
@@ -587,7 +702,15 @@ impl Config {
                 ..Default::default()
             },
             imu_stamp_smoothing: t.imu_stamp_smoothing,
-            gnss_lead_s: (-self.gnss.velocity_time_offset_s).max(0.0),
+            // Fixes go to the engine early enough for any velocity time of validity and IMU latency
+            // the engine may estimate (it queues them to their time).
+            gnss_lead_s: (-self.gnss.velocity_time_offset_s).max(0.0).max(
+                if self.timing.estimate_imu_latency || self.timing.estimate_velocity_offset {
+                    0.5
+                } else {
+                    0.0
+                },
+            ),
             ..Default::default()
         })
     }

@@ -76,6 +76,9 @@ fn default_std_unit() -> String {
     "arcsec".into()
 }
 
+/// Where the embedded default peer listens: loopback only.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohSection {
@@ -97,9 +100,11 @@ impl Default for ZenohSection {
         ZenohSection {
             config: String::new(),
             mode: "peer".into(),
-            listen: Vec::new(),
+            // Secure by default: reachable from this computer only, and not announcing itself. One
+            // line opens it to the aircraft network (listen = ["tcp/0.0.0.0:7447"], README).
+            listen: vec![DEFAULT_LISTEN.into()],
             connect: Vec::new(),
-            scouting: true,
+            scouting: false,
         }
     }
 }
@@ -184,6 +189,12 @@ impl NodeConfig {
             ));
         }
         for p in &self.ports {
+            if !crate::fuse::record::valid_port_name(&p.name) {
+                return Err(bad(format!(
+                    "port name {:?}: letters, digits, '_', '-', '.' (1–64, not starting with '.')",
+                    p.name
+                )));
+            }
             self.port_kind(p)?;
             if p.path.is_empty() {
                 return Err(bad(format!("port {}: empty path", p.name)));

@@ -282,7 +282,7 @@ where
     };
     let mut reports: Vec<UpdateReport> = Vec::new();
     let mut imu = imu.peekable();
-    let mut gnss = gnss.peekable();
+    let mut gnss = LookAhead2::new(gnss);
     let note = |sum: &mut ReplaySummary, what: &str, e: &RowError| {
         if sum.row_errors.len() < 5 {
             sum.row_errors.push(format!("{what} {e}"));
@@ -317,11 +317,21 @@ where
             Some(Ok(f)) => Some(f.t_s + opts.gnss_time_offset_s - opts.gnss_lead_s),
             _ => None,
         };
+        let gnss_next_t = match gnss.peek2() {
+            Some(Ok(f)) => Some(f.t_s + opts.gnss_time_offset_s - opts.gnss_lead_s),
+            _ => None,
+        };
+        // A fix stamped far ahead of the fix after it (a bad receiver time) must not hold the GNSS
+        // stream back until the IMU catches up: it goes to the engine now, which refuses it.
+        let out_of_line = match (&t_gnss, gnss_next_t) {
+            (Some(b), Some(n)) => *b > n + 1.0,
+            _ => false,
+        };
         let take_gnss = match (t_imu, t_gnss) {
             (None, None) => break,
             (Some(_), None) => false,
             (None, Some(_)) => true,
-            (Some(a), Some(b)) => b <= a,
+            (Some(a), Some(b)) => b <= a || out_of_line,
         };
         if take_gnss {
             let Some(Ok(mut fix)) = gnss.next() else {
@@ -381,6 +391,41 @@ where
         sum.outage_windows = o.windows_until(t_end);
     }
     Ok(sum)
+}
+
+/// An iterator that can look two items ahead.
+struct LookAhead2<I: Iterator> {
+    it: I,
+    buf: std::collections::VecDeque<I::Item>,
+}
+
+impl<I: Iterator> LookAhead2<I> {
+    fn new(it: I) -> Self {
+        LookAhead2 {
+            it,
+            buf: std::collections::VecDeque::with_capacity(2),
+        }
+    }
+    fn fill(&mut self) {
+        while self.buf.len() < 2 {
+            match self.it.next() {
+                Some(x) => self.buf.push_back(x),
+                None => break,
+            }
+        }
+    }
+    fn peek(&mut self) -> Option<&I::Item> {
+        self.fill();
+        self.buf.front()
+    }
+    fn peek2(&mut self) -> Option<&I::Item> {
+        self.fill();
+        self.buf.get(1)
+    }
+    fn next(&mut self) -> Option<I::Item> {
+        self.fill();
+        self.buf.pop_front()
+    }
 }
 
 #[cfg(test)]

@@ -25,6 +25,19 @@ struct Stream {
 
 /// The byte stream of a simulated flight: IMU delays 1–3 ms, GNSS delays `gnss_delay` (min, max) s.
 fn stream(gnss_delay: (f64, f64), seed: u64) -> (Stream, navfuse::nav::EngineConfig) {
+    stream_with(gnss_delay, seed, synth::imu_frame, |_, f| {
+        synth::nav_pvt(f, 2381, 18, 14)
+    })
+}
+
+/// [`stream`] with the IMU frames (index, increment) and GNSS messages (index, fix on GPS time of
+/// week) made by the given functions.
+fn stream_with(
+    gnss_delay: (f64, f64),
+    seed: u64,
+    imu_msg: impl Fn(u32, &navfuse::nav::ImuIncrement) -> Vec<u8>,
+    gnss_msg: impl Fn(usize, &navfuse::nav::GnssFix) -> Vec<u8>,
+) -> (Stream, navfuse::nav::EngineConfig) {
     let sc = Scenario::builtin("s-turns").unwrap();
     let f = sc.fly(seed).unwrap();
     let mut cfg = engine_config_for_sim(
@@ -48,13 +61,13 @@ fn stream(gnss_delay: (f64, f64), seed: u64) -> (Stream, navfuse::nav::EngineCon
     let mut ev = Vec::new();
     for (k, inc) in f.imu.iter().enumerate() {
         let arrive = inc.t_s + HOST_OFFSET_S + 0.001 + 0.002 * rnd();
-        ev.push(((arrive * 1e9) as u64, 0, synth::imu_frame(k as u32, inc)));
+        ev.push(((arrive * 1e9) as u64, 0, imu_msg(k as u32, inc)));
     }
-    for g in &f.gnss {
+    for (k, g) in f.gnss.iter().enumerate() {
         let mut fx = *g;
         fx.t_s += TOW0;
         let arrive = g.t_s + HOST_OFFSET_S + gnss_delay.0 + (gnss_delay.1 - gnss_delay.0) * rnd();
-        ev.push(((arrive * 1e9) as u64, 1, synth::nav_pvt(&fx, 2381, 18, 14)));
+        ev.push(((arrive * 1e9) as u64, 1, gnss_msg(k, &fx)));
     }
     ev.sort_by_key(|e| e.0);
     (
@@ -233,4 +246,90 @@ fn duplicated_out_of_order_and_corrupt_samples_are_refused_and_counted() {
     assert!(imu.skipped_bytes > 0);
     let (hz, y, _) = errors(&s, &poses);
     assert!(hz < 0.5 && y < 0.5, "{hz} {y}");
+}
+
+#[test]
+fn an_imu_that_reboots_mid_flight_keeps_the_poses_coming() {
+    // GIVEN an IMU that reboots at 150 s: its counter and its clock start again from zero,
+    let t_boot = 150.0;
+    let (s, engine) = stream_with(
+        (0.05, 0.15),
+        5,
+        |k, inc| {
+            if inc.t_s > t_boot {
+                let mut i = *inc;
+                i.t_s -= t_boot - 0.01;
+                synth::imu_frame(k - (t_boot * 100.0) as u32, &i)
+            } else {
+                synth::imu_frame(k, inc)
+            }
+        },
+        |_, f| synth::nav_pvt(f, 2381, 18, 14),
+    );
+    let (poses, f) = run(&s, fuser_cfg(engine, 0.05));
+    // THEN the sensor clock map restarts and the host time line goes on: poses keep coming at the IMU
+    // rate after the reboot (the old fuser refused every later sample as out of order),
+    let boot_host = t_boot + HOST_OFFSET_S;
+    let after = poses
+        .iter()
+        .filter(|p| p.t_host_ns as f64 * 1e-9 > boot_host + 1.0)
+        .count();
+    let frames_after = s
+        .events
+        .iter()
+        .filter(|e| e.1 == 0 && e.0 as f64 * 1e-9 > boot_host + 1.0)
+        .count();
+    println!("{after} poses for {frames_after} IMU frames after the reboot");
+    assert!(after as f64 > 0.99 * frames_after as f64);
+    // AND they stay in nav and accurate.
+    let (h, y, n) = errors(&s, &poses);
+    println!("{n} nav poses: horizontal RMS {h:.3} m, yaw RMS {y:.3}°");
+    assert!(h < 0.5 && y < 0.5, "{h} {y}");
+    assert!(f.engine().stats().imu_rejected < 5);
+}
+
+#[test]
+fn a_fix_with_a_future_time_does_not_stop_gnss_aiding() {
+    // GIVEN one NAV-PVT stamped 5000 s ahead at epoch 1500 (150 s),
+    let (s, engine) = stream_with((0.05, 0.15), 6, synth::imu_frame, |k, f| {
+        let mut f = *f;
+        if k == 1500 {
+            f.t_s += 5000.0;
+        }
+        synth::nav_pvt(&f, 2381, 18, 14)
+    });
+    let (poses, f) = run(&s, fuser_cfg(engine, 0.05));
+    // THEN GNSS aiding goes on (the old fuser's order check refused every fix after it),
+    let st = f.engine().stats();
+    println!("{st:?}");
+    assert!(st.pos_accepted > 3000, "{st:?}");
+    let late_nav = poses
+        .iter()
+        .filter(|p| p.t_host_ns as f64 * 1e-9 > HOST_OFFSET_S + 160.0)
+        .all(|p| p.mode == Mode::Nav);
+    assert!(late_nav, "nav after the bad fix");
+    let (h, y, _) = errors(&s, &poses);
+    assert!(h < 0.5 && y < 0.5, "{h} {y}");
+}
+
+#[test]
+fn a_port_mixing_ubx_and_nmea_uses_both() {
+    // GIVEN a receiver whose epochs alternate between NAV-PVT (with the GPS week) and NMEA (without),
+    let (s, engine) = stream_with((0.05, 0.15), 7, synth::imu_frame, |k, f| {
+        if k % 2 == 0 {
+            synth::nav_pvt(f, 2381, 18, 14)
+        } else {
+            synth::nmea_epoch(f, 2381, 18)
+        }
+    });
+    let (poses, f) = run(&s, fuser_cfg(engine, 0.05));
+    // THEN the NMEA fixes are placed on the UBX week, not refused as out of order,
+    let st = f.engine().stats();
+    let epochs = s.events.iter().filter(|e| e.1 == 1).count() as u64;
+    println!("{st:?}, {epochs} epochs");
+    assert_eq!(st.gnss_fixes, epochs, "every epoch reached the engine");
+    assert!(st.gnss_stale <= 2, "{st:?}");
+    assert!(st.pos_accepted > 3000, "{st:?}");
+    let (h, y, _) = errors(&s, &poses);
+    assert!(h < 0.5 && y < 0.5, "{h} {y}");
 }

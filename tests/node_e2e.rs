@@ -381,10 +381,17 @@ fn the_python_subscriber_decodes_the_live_poses() {
         .args(["-c", "import zenoh"])
         .status()
         .is_ok_and(|s| s.success());
-    assert!(
-        has_zenoh,
-        "python3 with eclipse-zenoh is needed (pip install eclipse-zenoh==1.10.2; .ci/run installs it)"
-    );
+    if !has_zenoh {
+        // An optional tool: skip, loudly, unless the caller (.ci/run) says it must be there.
+        let msg = "SKIPPED the_python_subscriber_decodes_the_live_poses: python3 with the eclipse-zenoh \
+                   module is not installed (pip install eclipse-zenoh==1.10.2; .ci/run installs it)";
+        assert!(
+            std::env::var_os("NAVFUSE_REQUIRE_OPTIONAL").is_none(),
+            "{msg}, and NAVFUSE_REQUIRE_OPTIONAL is set"
+        );
+        eprintln!("{msg}");
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 8.0);

@@ -35,12 +35,19 @@ struct Run {
     sum: replay::ReplaySummary,
     errors: navfuse::eval::compare::ErrorReport,
     outages: Option<navfuse::eval::outage::OutageReport>,
+    course: navfuse::eval::course::CourseReport,
+    /// (σ_yaw, yaw) of every solution out of align, with the bias-corrected vertical rate and time.
+    yaw: Vec<(f64, f64, f64, navfuse::nav::Mode, f64)>,
 }
 
 fn run(name: &str, outages: Option<&str>) -> Run {
+    run_with(name, &format!("config/flights/{name}.toml"), outages)
+}
+
+/// Replays flight `name` with the config file `cfg_rel` (relative to the repository).
+fn run_with(name: &str, cfg_rel: &str, outages: Option<&str>) -> Run {
     let d = flight_dir(name);
-    let cfg_path =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("config/flights/{name}.toml"));
+    let cfg_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg_rel);
     let cfg = Config::load(&cfg_path).unwrap();
     let mut opts = cfg.replay_options().unwrap();
     if let Some(plan) = outages {
@@ -66,18 +73,33 @@ fn run(name: &str, outages: Option<&str>) -> Run {
         .outages
         .as_ref()
         .map(|o| OutageScorer::new(&truth, &o.windows));
-    let mut engine = Engine::new(cfg.to_engine().unwrap());
+    let ecfg = cfg.to_engine().unwrap();
+    let fixes: Vec<_> = GnssLogReader::new(open(d.join("gnss.csv")))
+        .unwrap()
+        .flatten()
+        .collect();
+    let mut course = navfuse::eval::course::CourseCheck::new(
+        &fixes,
+        ecfg.gnss.velocity_time_offset_s,
+        Default::default(),
+    );
+    let mut yaw = Vec::new();
+    let mut engine = Engine::new(ecfg);
     let sum = replay::run(
         &mut engine,
         ImuLogReader::new(open(d.join("imu.csv"))).unwrap(),
         GnssLogReader::new(open(d.join("gnss.csv"))).unwrap(),
         &opts,
-        |s, _| {
+        |s, reps| {
             let e = Estimate::from(s);
             cmp.push(&e);
             if let Some(o) = scorer.as_mut() {
-                o.push(&e);
+                o.push(&e, reps);
             }
+            let (_, _, y) = s.euler();
+            course.push(s.t_s, y, s.mode);
+            let rate = (s.q_nb * s.omega_ib_b).z;
+            yaw.push((s.t_s, y, s.std_euler_rad.z, s.mode, rate));
         },
     )
     .unwrap();
@@ -85,6 +107,8 @@ fn run(name: &str, outages: Option<&str>) -> Run {
         sum,
         errors: cmp.finish(),
         outages: scorer.map(|s| s.finish()),
+        course: course.finish(),
+        yaw,
     }
 }
 
@@ -112,7 +136,7 @@ fn drive_with_gnss_tracks_the_rtk_reference_without_nan_or_divergence() {
 
 #[test]
 fn drive_dead_reckons_through_15_s_outages_every_60_s() {
-    // The data author's evaluation, and the KF-GINS anchor (14.2 m mean, 35.5 m max on these windows).
+    // The data author's evaluation: 15 s windows every 60 s.
     let r = run(
         "rtklibexplorer-drive-0708",
         Some("period=60,length=15,speed=3"),
@@ -125,8 +149,12 @@ fn drive_dead_reckons_through_15_s_outages_every_60_s() {
         "windows at 60, 120, … 480 s after the first epoch faster than 3 m/s"
     );
     assert_eq!(o.unscored, 0);
-    assert!(o.mean_horizontal_m < 7.0, "mean {} m", o.mean_horizontal_m);
-    assert!(o.max_horizontal_m < 18.0, "max {} m", o.max_horizontal_m);
+    // Scored before any information from the returning epoch (the returning velocity's time of validity
+    // is 0.125 s before its stamp, inside the window). Measured 7.51 / 20.0 m at the windows' ends,
+    // 7.55 / 20.0 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
+    assert!(o.mean_horizontal_m < 8.0, "mean {} m", o.mean_horizontal_m);
+    assert!(o.max_horizontal_m < 21.5, "max {} m", o.max_horizontal_m);
+    assert!(o.mean_max_inside_m < 8.0 && o.max_max_inside_m < 21.5);
     assert_eq!(r.sum.non_finite_solutions, 0);
 }
 
@@ -243,13 +271,12 @@ fn drive_aligns_from_an_unknown_heading_and_agrees_with_the_course() {
     assert!(p95 <= 3.0, "p95 {p95}");
 }
 
-#[test]
-fn walk_never_reports_a_confident_wrong_heading() {
-    // No attitude reference exists. The reference here is the filter's final heading carried backwards
-    // through the bias-corrected gyro rate (relative heading over 2 minutes from a MEMS gyro whose
-    // bias the filter estimated: good to a degree or two). It catches a heading that was confidently
-    // wrong and corrected later; it cannot catch one wrong from start to end.
-    let hist = yaw_history("rtklibexplorer-walk-0827");
+/// Epochs with σ_yaw < 2° and an error above 5° against the filter's final heading carried backwards
+/// through the bias-corrected gyro rate (relative heading over minutes from a MEMS gyro whose bias the
+/// filter estimated: good to a degree or two). It catches a heading that was confidently wrong and
+/// corrected later; it cannot catch one wrong from start to end. (confident, confident and wrong,
+/// largest error among the confident.)
+fn confident_wrong(hist: &[(f64, f64, f64, navfuse::nav::Mode, f64)]) -> (usize, usize, f64) {
     let n = hist.len();
     let mut reference = vec![0.0; n];
     reference[n - 1] = hist[n - 1].1;
@@ -258,7 +285,7 @@ fn walk_never_reports_a_confident_wrong_heading() {
         reference[k] = wrap(reference[k + 1] - hist[k + 1].4 * dt);
     }
     let mut confident = 0;
-    let mut confident_wrong = 0;
+    let mut wrong = 0;
     let mut worst: f64 = 0.0;
     for (k, h) in hist.iter().enumerate() {
         let err = wrap(h.1 - reference[k]).abs().to_degrees();
@@ -266,12 +293,107 @@ fn walk_never_reports_a_confident_wrong_heading() {
             confident += 1;
             worst = worst.max(err);
             if err > 5.0 {
-                confident_wrong += 1;
+                wrong += 1;
             }
         }
     }
+    (confident, wrong, worst)
+}
+
+#[test]
+fn walk_never_reports_a_confident_wrong_heading() {
+    let hist = yaw_history("rtklibexplorer-walk-0827");
+    let (confident, wrong, worst) = confident_wrong(&hist);
     println!(
-        "walk: {confident} of {n} epochs with σ_yaw < 2°; the largest error among them {worst:.2}°"
+        "walk: {confident} of {} epochs with σ_yaw < 2°; the largest error among them {worst:.2}°",
+        hist.len()
     );
-    assert_eq!(confident_wrong, 0, "epochs with σ < 2° and an error > 5°");
+    assert_eq!(wrong, 0, "epochs with σ < 2° and an error > 5°");
+}
+
+/// The configurations a user really has (config/flights/user/): the installer's mounting and lever
+/// arm only; + the IMU datasheet's noise and the data README's latency; + KF-GINS's default noise.
+const DRIVE_USER_CONFIGS: [&str; 3] = [
+    "config/flights/user/drive-installer.toml",
+    "config/flights/user/drive-datasheet.toml",
+    "config/flights/user/drive-kfgins-noise.toml",
+];
+
+#[test]
+fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_resets() {
+    // 15 s outages every 60 s, scored on the largest horizontal error inside each window before any
+    // information from the returning epoch (KF-GINS with its default noise: 13.7 / 33.9 m; tuned on
+    // this drive: 10.2 / 25.2 m at the windows' ends). Measured here (mean / max of the largest error
+    // inside, resets, yaw − course median / p95): installer 8.88 / 20.5 m, 0, 0.84° / 2.56°;
+    // datasheet 9.17 / 20.5 m, 0, 0.50° / 1.26°; KF-GINS noise 7.72 / 21.3 m, 0, 0.45° / 1.40°
+    // (before this work: 118.6 / 172.2, 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
+    let limits = [
+        (9.6, 21.5, 1.1, 3.0),
+        (9.9, 21.5, 0.75, 1.7),
+        (8.4, 22.3, 0.7, 1.9),
+    ];
+    for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
+        let r = run_with(
+            "rtklibexplorer-drive-0708",
+            cfg,
+            Some("period=60,length=15,speed=3"),
+        );
+        let o = r.outages.unwrap();
+        let st = &r.sum.engine;
+        println!(
+            "{cfg}: largest inside mean {:.2} m, max {:.2} m; resets {}, divergences {}, fadings {}; rejected position {} of {}; yaw − course median {:.2}°, p95 {:.2}° ({} epochs)",
+            o.mean_max_inside_m,
+            o.max_max_inside_m,
+            st.resets,
+            st.divergences,
+            st.fadings,
+            st.pos_rejected,
+            st.pos_rejected + st.pos_accepted,
+            r.course.median_abs_deg,
+            r.course.p95_abs_deg,
+            r.course.epochs
+        );
+        assert_eq!(o.windows.len(), 8);
+        assert_eq!(r.sum.non_finite_solutions, 0);
+        assert!(st.resets <= 2, "{cfg}: {st:?}");
+        assert!(st.pos_rejected * 50 <= st.pos_accepted, "{cfg}: {st:?}");
+        assert!(
+            o.mean_max_inside_m < mean_lim,
+            "{cfg}: mean {}",
+            o.mean_max_inside_m
+        );
+        assert!(
+            o.max_max_inside_m < max_lim,
+            "{cfg}: max {}",
+            o.max_max_inside_m
+        );
+        assert!(r.course.epochs > 800);
+        assert!(r.course.median_abs_deg < med_lim, "{cfg}");
+        assert!(r.course.p95_abs_deg < p95_lim, "{cfg}");
+    }
+}
+
+#[test]
+fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
+    // Measured: KF-GINS noise 0 epochs (largest confident error 4.1°); the default and the datasheet
+    // (which gets the default's bias terms) 76 epochs — 0.8 s, 6.2° at most, in a 45 °/s turn 3 s after
+    // the hand-over — not yet the goal of 0: their limit sits at the measured value so that it cannot
+    // get worse unnoticed.
+    for (cfg, limit) in [
+        ("config/default.toml", 90),
+        ("config/flights/user/walk-datasheet.toml", 90),
+        ("config/flights/user/walk-kfgins-noise.toml", 0),
+    ] {
+        let r = run_with("rtklibexplorer-walk-0827", cfg, None);
+        let (confident, wrong, worst) = confident_wrong(&r.yaw);
+        println!(
+            "{cfg}: {confident} of {} epochs with σ_yaw < 2°, {wrong} of them more than 5° wrong, the largest error among them {worst:.2}°; horizontal max {:.3} m; resets {}",
+            r.yaw.len(),
+            r.errors.horizontal_m.max,
+            r.sum.engine.resets
+        );
+        assert!(wrong <= limit, "{cfg}: {wrong} epochs confidently wrong");
+        assert_eq!(r.sum.engine.resets, 0, "{cfg}");
+        assert!(r.errors.horizontal_m.max < 0.2, "{cfg}");
+    }
 }

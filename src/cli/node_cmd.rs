@@ -56,7 +56,12 @@ fn zenoh_section(a: &EchoArgs) -> ZenohSection {
             .unwrap_or_default(),
         mode: "peer".into(),
         listen: a.listen.clone(),
-        connect: a.connect.clone(),
+        // Nothing said: the node's default endpoint on this computer.
+        connect: if a.connect.is_empty() && a.listen.is_empty() && a.zenoh_config.is_none() {
+            vec![navfuse::node_config::DEFAULT_LISTEN.into()]
+        } else {
+            a.connect.clone()
+        },
         scouting: !a.no_scouting,
     }
 }

@@ -4,6 +4,7 @@ use super::files::{create, open, peak_rss_kib, read_truth};
 use anyhow::Context;
 use navfuse::config::Config;
 use navfuse::eval::compare::{Comparer, Estimate};
+use navfuse::eval::course::{CourseCheck, CourseCheckConfig};
 use navfuse::eval::outage::OutageScorer;
 use navfuse::nav::{Engine, Mode};
 use navfuse::replay::{self, OutagePlan};
@@ -65,6 +66,11 @@ struct ReplayOutput<'a> {
     /// The same errors over the epochs out of mode `align` only.
     errors_aligned: Option<navfuse::eval::compare::ErrorReport>,
     outages: Option<navfuse::eval::outage::OutageReport>,
+    /// Yaw against the GNSS course on straight stretches (vehicles without sideslip).
+    course: Option<navfuse::eval::course::CourseReport>,
+    /// The noise scales in force at the end, and the measured vibration (white-noise densities²).
+    noise_scales: navfuse::nav::adapt::NoiseScales,
+    vibration: Option<navfuse::nav::adapt::Vibration>,
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
@@ -118,6 +124,23 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     };
     let mut next_out = f64::NEG_INFINITY;
     let mut write_err: Option<std::io::Error> = None;
+    let fixes: Vec<navfuse::nav::GnssFix> = GnssLogReader::new(open(&a.gnss)?)
+        .with_context(|| format!("reading {}", a.gnss.display()))?
+        .flatten()
+        .map(|mut f| {
+            f.t_s += opts.gnss_time_offset_s;
+            f
+        })
+        .collect();
+    let mut course = CourseCheck::new(
+        &fixes,
+        ecfg.gnss.velocity_time_offset_s,
+        CourseCheckConfig::default(),
+    );
+    drop(fixes);
+    if cfg.imu.is_none() {
+        eprintln!("{}", navfuse::nav::imu_spec::DEFAULT_SPEC_NOTE);
+    }
     let mut engine = Engine::new(ecfg);
     let t_wall = Instant::now();
     let mut rep_writer = match &a.reports {
@@ -145,6 +168,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             }
         }
         modes.push(s.t_s, s.mode);
+        course.push(s.t_s, s.euler().2, s.mode);
         if let Some(c) = cmp.as_mut() {
             c.push(&Estimate::from(s));
         }
@@ -152,7 +176,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             c.push(&Estimate::from(s));
         }
         if let Some(o) = outage_scorer.as_mut() {
-            o.push(&Estimate::from(s));
+            o.push(&Estimate::from(s), reps);
         }
     })?;
     let wall = t_wall.elapsed().as_secs_f64();
@@ -168,6 +192,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     let errors = cmp.map(|c| c.finish());
     let errors_aligned = cmp_aligned.map(|c| c.finish());
     let outages = outage_scorer.map(|s| s.finish());
+    let course = Some(course.finish()).filter(|c| c.epochs > 0);
     let rate = sum.engine.imu_samples as f64 / wall.max(1e-9);
     if a.json {
         let o = ReplayOutput {
@@ -179,6 +204,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             errors,
             errors_aligned,
             outages,
+            course,
+            noise_scales: engine.noise_scales(),
+            vibration: engine.vibration(),
         };
         println!("{}", serde_json::to_string_pretty(&o)?);
         return Ok(());
@@ -201,11 +229,55 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         st.zupt_accepted
     );
     println!(
-        "  rejected input: IMU {} (gaps {}), GNSS invalid {} stale {}; malformed rows IMU {} GNSS {}",
+        "  GNSS rejections: {} outlier(s) (one fix off), {} divergence(s) (fixes agreeing with each other, not the filter: covariance inflated); rejected position {:.1} %, velocity {:.1} %",
+        st.outliers,
+        st.divergences,
+        pct(st.pos_rejected, st.pos_accepted + st.pos_rejected),
+        pct(st.vel_rejected, st.vel_accepted + st.vel_rejected),
+    );
+    let sc = engine.noise_scales();
+    println!(
+        "  adaptation: covariance faded before {} update(s) (largest factor {:.1}); GNSS noise scales position {:.2} (max {:.2}), velocity {:.2} (max {:.2})",
+        st.fadings,
+        st.max_fading.max(1.0),
+        sc.gnss_position,
+        st.max_gnss_pos_scale,
+        sc.gnss_velocity,
+        st.max_gnss_vel_scale
+    );
+    let (lat, lat_est) = engine.imu_latency();
+    let fmt_est = |e: Option<navfuse::nav::timing::TimeEstimate>| match e {
+        Some(e) => format!(
+            "{:+.3} ± {:.3} s over {} epochs",
+            e.value_s, e.sigma_s, e.epochs
+        ),
+        None => "not determined".into(),
+    };
+    println!(
+        "  timing (estimated in flight): IMU latency applied {:+.3} s (estimate {}); GNSS velocity time of validity {:+.3} s (estimate {})",
+        lat,
+        fmt_est(lat_est),
+        engine.velocity_time_offset_s(),
+        fmt_est(engine.velocity_offset_estimate())
+    );
+    if let Some(v) = engine.vibration() {
+        let g = v.q_gyro.map(|q| q.sqrt().to_degrees() * 60.0);
+        let f = v.q_accel.map(|q| q.sqrt() * 60.0);
+        println!(
+            "  IMU white noise measured on the stream (last 10 s): gyro [{:.2}, {:.2}, {:.2}] °/√h, accel [{:.3}, {:.3}, {:.3}] m/s/√h",
+            g[0], g[1], g[2], f[0], f[1], f[2]
+        );
+    }
+    println!(
+        "  rejected input: IMU {} (gaps {}, long {}), GNSS invalid {} stale {} future {}; re-initializations {}, starts in motion {}; malformed rows IMU {} GNSS {}",
         st.imu_rejected,
         st.imu_gaps,
+        st.imu_long_gaps,
         st.gnss_invalid,
         st.gnss_stale,
+        st.gnss_future,
+        st.reinits,
+        st.motion_starts,
         sum.bad_imu_rows,
         sum.bad_gnss_rows
     );
@@ -250,6 +322,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     if let Some(o) = &outages {
         print!("{}", o.to_text());
     }
+    if let Some(c) = &course {
+        print!("{}", c.to_text());
+    }
     Ok(())
 }
 
@@ -289,4 +364,12 @@ pub fn compare(solution: &Path, truth: &Path, skip: f64, json: bool) -> anyhow::
         }
     }
     Ok(())
+}
+
+fn pct(n: u64, total: u64) -> f64 {
+    if total == 0 {
+        0.0
+    } else {
+        100.0 * n as f64 / total as f64
+    }
 }

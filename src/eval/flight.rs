@@ -75,11 +75,20 @@ pub fn run_flight<F: FnMut(&Solution)>(
     mut on_solution: F,
 ) -> ReplaySummary {
     let mut engine = Engine::new(*cfg);
+    // Fixes reach the engine early enough for any latency it may estimate (it queues them).
+    let opts = ReplayOptions {
+        gnss_lead_s: if cfg.timing.imu_latency || cfg.timing.velocity_offset {
+            0.5
+        } else {
+            0.0
+        },
+        ..Default::default()
+    };
     replay::run(
         &mut engine,
         imu_records(t0_s, imu).map(Ok),
         gnss.iter().copied().map(Ok),
-        &ReplayOptions::default(),
+        &opts,
         |s, _| on_solution(s),
     )
     .expect("simulated data has no malformed rows")

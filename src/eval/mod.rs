@@ -1,6 +1,7 @@
 //! Evaluation (pure): error metrics against truth, and running simulated flights through the engine.
 
 pub mod compare;
+pub mod course;
 pub mod flight;
 pub mod heading;
 pub mod outage;

@@ -16,8 +16,10 @@
 //!   the mean position NEES (Σ (e/σ)² over N, E, D with the filter's σ, diagonal; 3 when consistent).
 //! - **False confidence**: epochs reporting σ_yaw < 2° while the yaw error exceeds 5°.
 //! - **Diverged**: a non-finite solution, no solution at all, more than 1 % of the IMU samples rejected
-//!   as impossible, or a horizontal error beyond `diverge_horizontal_m`. A diverged run keeps its
-//!   (finite) scores and carries the flag and the reason.
+//!   as impossible, a horizontal error beyond `diverge_horizontal_m`, more than 1 % of the epochs
+//!   falsely confident, or a yaw RMS above `diverge_yaw_deg` (45°) over the steady window (the heading
+//!   is lost, even if GNSS keeps the position). A diverged run keeps its (finite) scores and carries the
+//!   flag and the reason.
 
 use super::compare::{Estimate, Truth, epoch_error};
 use crate::nav::Mode;
@@ -109,6 +111,8 @@ pub struct ScoreConfig {
     pub confident_deg: f64,
     pub wrong_deg: f64,
     pub diverge_horizontal_m: f64,
+    /// A yaw RMS above this over the steady window: the heading is lost [deg].
+    pub diverge_yaw_deg: f64,
     /// Record a trace for plots every this many seconds (0: none).
     pub trace_interval_s: f64,
 }
@@ -120,6 +124,7 @@ impl Default for ScoreConfig {
             confident_deg: 2.0,
             wrong_deg: 5.0,
             diverge_horizontal_m: 1000.0,
+            diverge_yaw_deg: 45.0,
             trace_interval_s: 0.0,
         }
     }
@@ -344,6 +349,19 @@ impl<'a> RunScorer<'a> {
             format!(
                 "horizontal error {:.0} m > {:.0} m",
                 self.max_horizontal, self.cfg.diverge_horizontal_m
+            )
+        } else if self.false_conf as f64 > 0.01 * epochs as f64 {
+            format!(
+                "confidently wrong heading on {} of {epochs} epochs",
+                self.false_conf
+            )
+        } else if let Some(y) = self.steady[5]
+            .stats()
+            .filter(|y| y.rms > self.cfg.diverge_yaw_deg)
+        {
+            format!(
+                "heading lost: yaw RMS {:.0}° > {:.0}° over the steady window",
+                y.rms, self.cfg.diverge_yaw_deg
             )
         } else {
             String::new()

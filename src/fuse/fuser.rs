@@ -150,6 +150,10 @@ struct ImuTrack {
     counter: Option<u32>,
 }
 
+/// A sensor time this far behind the last one is a restart, not a late sample [s].
+const IMU_RESTART_BACK_S: f64 = 1.0;
+const GNSS_RESTART_BACK_S: f64 = 5.0;
+
 pub struct Fuser {
     cfg: FuserConfig,
     engine: Engine,
@@ -368,7 +372,9 @@ impl Fuser {
         };
         let tr = &mut self.imu_track;
         if let Some(prev) = tr.last_sensor_s {
-            if sensor_s <= prev {
+            // A step back of more than a second is not a late sample: the sensor rebooted, its counter
+            // restarted or wrapped. The clock map restarts on it (below) and the time line goes on.
+            if sensor_s <= prev && prev - sensor_s <= IMU_RESTART_BACK_S {
                 // Duplicated or out of order.
                 self.ports[port].rejected += 1;
                 return;
@@ -519,23 +525,28 @@ impl Fuser {
             self.ports[port].rejected += 1;
             return;
         };
-        // Continuous GPS seconds: the week when the receiver says it, else count rollovers.
-        let gps_s = match f.gps_week {
-            Some(w) => w as f64 * 604_800.0 + tow,
-            None => {
-                if let Some(lt) = self.last_tow {
-                    if tow + 302_400.0 < lt {
-                        self.gps_week_rollovers += 1;
-                    }
-                }
-                self.gps_week_rollovers as f64 * 604_800.0 + tow
+        // Continuous GPS seconds: the week when the receiver says it, else the last week it said (a
+        // port mixing UBX, which has the week, with NMEA, which has not), counting rollovers.
+        if let Some(lt) = self.last_tow {
+            if tow + 302_400.0 < lt {
+                self.gps_week_rollovers += 1;
             }
+        }
+        let gps_s = match f.gps_week {
+            Some(w) => {
+                self.gps_week_rollovers = w;
+                w as f64 * 604_800.0 + tow
+            }
+            None => self.gps_week_rollovers as f64 * 604_800.0 + tow,
         };
         self.last_tow = Some(tow);
-        if self.last_fix_gps_s.is_some_and(|l| gps_s <= l) {
-            // Duplicated or out of order.
-            self.ports[port].rejected += 1;
-            return;
+        if let Some(l) = self.last_fix_gps_s {
+            // A step back of more than a few seconds is a new time line (the last time was wrong, or
+            // the receiver reset): the clock map restarts on it. A small one is a duplicate or late.
+            if gps_s <= l && l - gps_s <= GNSS_RESTART_BACK_S {
+                self.ports[port].rejected += 1;
+                return;
+            }
         }
         self.last_fix_gps_s = Some(gps_s);
         self.latest_fix = Some(*f);

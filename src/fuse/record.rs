@@ -77,6 +77,17 @@ impl Record {
     }
 }
 
+/// A port name that is safe as a file name: 1–64 of `[A-Za-z0-9_.-]`, not starting with '.' (so never
+/// "." or ".." and never a path).
+pub fn valid_port_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 64
+        && !name.starts_with('.')
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+}
+
 pub fn encode_header(h: &RecordingHeader) -> Vec<u8> {
     let json = serde_json::to_vec(h).expect("header serializes");
     let mut v = MAGIC.to_vec();
@@ -168,6 +179,14 @@ impl<R: Read> RecordingReader<R> {
         }
         let header: RecordingHeader =
             serde_json::from_slice(&j).map_err(|e| RecordError::Header(e.to_string()))?;
+        // Port names become file names on replay (`--to-pty DIR/<name>`): a crafted header must not
+        // reach outside DIR.
+        if let Some(p) = header.ports.iter().find(|p| !valid_port_name(&p.name)) {
+            return Err(RecordError::Header(format!(
+                "port name {:?} is not a plain name (letters, digits, '_', '-', '.'; 1–64 characters, not starting with '.')",
+                p.name
+            )));
+        }
         Ok(RecordingReader {
             r,
             header,
@@ -232,6 +251,26 @@ impl<R: Read> RecordingReader<R> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn port_names_that_are_paths_are_refused() {
+        for ok in ["imu", "gnss-2", "ubx_1.port"] {
+            assert!(super::valid_port_name(ok), "{ok}");
+        }
+        for bad in [
+            "",
+            ".",
+            "..",
+            "../x",
+            "/etc/passwd",
+            "a/b",
+            ".hidden",
+            "x\0",
+            &"a".repeat(65),
+        ] {
+            assert!(!super::valid_port_name(bad), "{bad:?}");
+        }
+    }
+
     use super::*;
 
     fn header() -> RecordingHeader {

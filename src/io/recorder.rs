@@ -26,7 +26,9 @@ impl Recorder {
         header: RecordingHeader,
         rotate_bytes: u64,
     ) -> std::io::Result<Self> {
-        std::fs::create_dir_all(dir)?;
+        // Owner-only: a recording is the aircraft's trajectory and its configuration.
+        std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700)
+            .create(dir)?;
         let (file, path) = Self::open_part(dir, stem, &header, 0)?;
         Ok(Recorder {
             dir: dir.to_path_buf(),
@@ -47,10 +49,11 @@ impl Recorder {
         part: u32,
     ) -> std::io::Result<(std::io::BufWriter<File>, PathBuf)> {
         let path = dir.join(format!("{stem}-{part:03}.nfrec"));
-        let f = std::fs::OpenOptions::new()
-            .create_new(true)
-            .write(true)
-            .open(&path)?;
+        let f = std::os::unix::fs::OpenOptionsExt::mode(
+            std::fs::OpenOptions::new().create_new(true).write(true),
+            0o600,
+        )
+        .open(&path)?;
         let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
         let mut h = header.clone();
         h.part = part;

@@ -143,6 +143,22 @@ pub fn run_study(
     } else {
         std::fs::write(&study_path, study_text).map_err(io_err(&study_path))?;
     }
+    // Results of two builds must not mix silently: the build that wrote the first run is recorded and
+    // a resume with another one is refused.
+    let build_path = out.join("build.txt");
+    let build = build_fingerprint();
+    if csv.exists() && build_path.exists() {
+        let old = std::fs::read_to_string(&build_path).map_err(io_err(&build_path))?;
+        if old.trim() != build {
+            return Err(StudyRunError::Refused(format!(
+                "{} was written by another build ({}; this is {build}): its results would mix with this one's; use another --out",
+                out.display(),
+                old.trim()
+            )));
+        }
+    } else if !csv.exists() || !build_path.exists() {
+        std::fs::write(&build_path, format!("{build}\n")).map_err(io_err(&build_path))?;
+    }
     let done = if csv.exists() {
         if !opts.resume {
             return Err(StudyRunError::Refused(format!(
@@ -333,4 +349,14 @@ pub fn collect_rows(
     }
     let (s, text) = study.ok_or_else(|| StudyRunError::Refused("no directory given".into()))?;
     Ok((s, text, rows.into_values().collect(), metas))
+}
+
+/// The navfuse version and a CRC-32 of the running executable: two builds of one version differ.
+pub fn build_fingerprint() -> String {
+    let exe = std::env::current_exe()
+        .ok()
+        .and_then(|p| std::fs::read(p).ok())
+        .map(|b| format!("{:08x}", crc32fast::hash(&b)))
+        .unwrap_or_else(|| "unknown-executable".into());
+    format!("navfuse {} exe {exe}", env!("CARGO_PKG_VERSION"))
 }

@@ -5,6 +5,9 @@
 //!
 //! Pure: no clock, no I/O. Time is the IMU's time base in seconds; GNSS fixes must be on the same base.
 
+use super::adapt::{
+    AdaptConfig, Adapter, GnssKind, NoiseScales, Verdict, VibrationConfig, VibrationMeter,
+};
 use super::align::aligner::{
     AlignConfig, AlignContext, Aligner, Handover, Monitor, MonitorAction, MonitorStats,
 };
@@ -18,6 +21,7 @@ use super::gnss::{GnssFix, check_position, check_sigma, check_velocity};
 use super::imu_spec::ImuSpec;
 use super::mech::{EarthAt, ImuIncrement, NavState};
 use super::rotation::{euler_from_quat, quat_from_euler, quat_from_rotvec, wrap_pi};
+use super::timing::{TimeEstimate, TimingConfig, TimingEstimator};
 use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
 
@@ -88,6 +92,11 @@ pub struct InitConfig {
     pub pos_sigma_min_m: f64,
     /// Tilt σ after levelling [rad] (at least what the accelerometer bias implies).
     pub tilt_sigma_rad: f64,
+    /// No stationary period for this long while levelling → start in motion: the tilt from the mean
+    /// specific force since the start, with σ `motion_tilt_sigma_rad`, corrected by the GNSS-aided
+    /// alignment [s].
+    pub motion_start_after_s: f64,
+    pub motion_tilt_sigma_rad: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -144,9 +153,22 @@ pub struct EngineConfig {
     pub degraded_std_m: f64,
     /// Position fixes rejected continuously for this long → reset position/velocity to GNSS [s].
     pub reset_after_s: f64,
-    /// IMU gaps longer than this are coasted over with the last rates [s]; longer than
-    /// `max_imu_gap_s` the sample is refused.
+    /// IMU gaps up to this are coasted over with the next sample's mean rates [s]; longer ones are
+    /// coasted too, with the covariance inflated for the unknown motion and the mode `degraded` until
+    /// GNSS is accepted again …
     pub max_imu_gap_s: f64,
+    /// … and gaps longer than this (or the IMU's time jumping back by more than `max_imu_gap_s`: a
+    /// reboot) re-initialize the engine: it levels (or starts in motion) and aligns again [s].
+    pub reinit_after_gap_s: f64,
+    /// GNSS fixes stamped more than this ahead of the IMU are refused as future (a bad receiver time)
+    /// and do not move the out-of-order check [s].
+    pub max_gnss_lead_s: f64,
+    /// The process-noise floor measured from the IMU stream.
+    pub vibration: VibrationConfig,
+    /// Innovation-based noise adaptation and divergence handling.
+    pub adapt: AdaptConfig,
+    /// Online estimation of the IMU latency and the GNSS velocity's time of validity.
+    pub timing: TimingConfig,
 }
 
 impl EngineConfig {
@@ -165,17 +187,21 @@ impl EngineConfig {
                 default_std_v_n_mps: Vector3::new(0.2, 0.2, 0.3),
                 std_scale: 1.0,
                 min_std_pos_m: 0.01,
-                min_std_vel_mps: 0.01,
+                // Receivers' speed accuracy (a few cm/s) leaves out what the antenna's own motion
+                // (sway, vibration) adds: 5 cm/s keeps a slow vehicle's heading honest.
+                min_std_vel_mps: 0.05,
                 max_lag_s: 0.05,
                 velocity_time_offset_s: 0.0,
             },
             init: InitConfig {
                 method: InitMethod::Level(yaw),
                 level_time_s: 2.0,
-                level_gyro_bias: false,
+                level_gyro_bias: true,
                 vel_sigma_mps: 0.2,
                 pos_sigma_min_m: 0.1,
                 tilt_sigma_rad: 0.5f64.to_radians(),
+                motion_start_after_s: 20.0,
+                motion_tilt_sigma_rad: 10f64.to_radians(),
             },
             zupt: ZuptConfig {
                 enabled: false,
@@ -190,6 +216,11 @@ impl EngineConfig {
             degraded_std_m: 50.0,
             reset_after_s: 5.0,
             max_imu_gap_s: 1.0,
+            reinit_after_gap_s: 10.0,
+            max_gnss_lead_s: 2.0,
+            vibration: VibrationConfig::default(),
+            adapt: AdaptConfig::default(),
+            timing: TimingConfig::default(),
         }
     }
 }
@@ -236,6 +267,25 @@ pub struct EngineStats {
     pub zupt_accepted: u64,
     pub zupt_rejected: u64,
     pub resets: u64,
+    /// IMU gaps longer than `max_imu_gap_s` (coasted with inflated covariance, or re-initialized).
+    pub imu_long_gaps: u64,
+    /// Re-initializations (long gap, IMU time restarted).
+    pub reinits: u64,
+    /// GNSS fixes refused because they were stamped too far ahead of the IMU.
+    pub gnss_future: u64,
+    /// Rejected fixes followed by an accepted one (outliers).
+    pub outliers: u64,
+    /// Runs of agreeing rejected fixes that inflated the covariance (divergence).
+    pub divergences: u64,
+    /// Starts without a stationary period.
+    pub motion_starts: u64,
+    /// Updates before which the covariance was faded (the filter was overconfident), and the largest
+    /// fading factor.
+    pub fadings: u64,
+    pub max_fading: f64,
+    /// The largest GNSS noise scales the adaptation reached.
+    pub max_gnss_pos_scale: f64,
+    pub max_gnss_vel_scale: f64,
 }
 
 impl EngineStats {
@@ -301,6 +351,21 @@ impl Filter {
     }
     pub fn set_gate_probability(&mut self, p: f64) {
         with_filter!(self, f => f.set_gate_probability(p))
+    }
+    pub fn gate_threshold(&self, dof: usize) -> f64 {
+        with_filter!(self, f => f.gate().threshold(dof))
+    }
+    pub fn set_model(&mut self, m: ProcessModel) {
+        with_filter!(self, f => f.model = m)
+    }
+    pub fn inflate_covariance(&mut self, s: f64) {
+        with_filter!(self, f => f.inflate_covariance(s))
+    }
+    pub fn gnss_hph_trace(&mut self, lever: &Vector3<f64>, velocity: bool) -> f64 {
+        with_filter!(self, f => f.gnss_hph_trace(lever, velocity))
+    }
+    pub fn add_block_variance(&mut self, base: usize, var: f64) {
+        with_filter!(self, f => f.add_block_variance(base, var))
     }
     /// Variance of the heading error (the down component of φ) [rad²].
     pub fn heading_variance(&self) -> f64 {
@@ -430,6 +495,26 @@ pub struct Engine {
     last_raw: Option<ImuIncrement>,
     /// After a GSF hand-over: the bank, watching the main filter's heading.
     monitor: Option<Monitor>,
+    vib: VibrationMeter,
+    adapter: Adapter,
+    /// The spec's process model (before the vibration floor and the adaptive scale).
+    base_model: ProcessModel,
+    /// Since a long IMU gap: `degraded` until a GNSS position is accepted again.
+    degraded_until_fix: bool,
+    /// Time of the first sample since (re)initialization, for the start in motion.
+    init_t0: Option<f64>,
+    /// The levelling was forced in motion: wide tilt σ.
+    motion_start: bool,
+    /// The gyro bias σ per axis after levelling (the axes whose stationary mean beat the spec) [rad/s].
+    levelled_bias_sigma: Option<Vector3<f64>>,
+    /// The mean specific force since (re)initialization, for a start in motion.
+    motion_lev: Leveller,
+    /// The vibration floor or the adaptive scales changed: the filter's model is refreshed.
+    model_dirty: bool,
+    timing: TimingEstimator,
+    /// The IMU latency applied: GNSS fixes move this much later onto the IMU's time line, and the
+    /// solution's time of validity this much earlier [s]. Follows the estimate at a bounded rate.
+    latency_s: f64,
 }
 
 const PENDING_MAX: usize = 64;
@@ -456,6 +541,17 @@ impl Engine {
             reports: VecDeque::new(),
             last_raw: None,
             monitor: None,
+            vib: VibrationMeter::new(cfg.vibration),
+            adapter: Adapter::new(cfg.adapt),
+            base_model: ProcessModel::from_spec(&cfg.imu),
+            degraded_until_fix: false,
+            init_t0: None,
+            motion_start: false,
+            levelled_bias_sigma: None,
+            motion_lev: Leveller::default(),
+            model_dirty: true,
+            timing: TimingEstimator::new(cfg.timing),
+            latency_s: 0.0,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -507,7 +603,7 @@ impl Engine {
     }
 
     fn make_filter(&self, nav: NavState, err: SensorErrors, sigma: &InitialSigma) -> Filter {
-        let model = ProcessModel::from_spec(&self.cfg.imu);
+        let model = self.process_model();
         let mut f = self.make_filter_sized(nav, err, sigma, model);
         f.set_gate_probability(self.cfg.gate_prob);
         f
@@ -540,14 +636,49 @@ impl Engine {
     }
 
     /// Queues a GNSS fix; it is applied when the IMU reaches its time of validity.
-    pub fn push_gnss(&mut self, fix: &GnssFix) {
+    pub fn push_gnss(&mut self, raw_fix: &GnssFix) {
         self.stats.gnss_fixes += 1;
-        if !fix.t_s.is_finite() {
+        if !raw_fix.t_s.is_finite() {
             self.stats.gnss_invalid += 1;
             return;
         }
-        // Duplicated or out-of-order epochs never reach the filter.
-        if let Some(last) = self.last_gnss_t {
+        let future = self
+            .t_s
+            .is_some_and(|t| raw_fix.t_s + self.latency_s > t + self.cfg.max_gnss_lead_s);
+        if !future && check_position_opt(raw_fix) && check_velocity_opt(raw_fix) {
+            self.timing.push_gnss(
+                raw_fix.t_s,
+                raw_fix.pos.map(|p| (p.lat_rad, p.lon_rad, p.alt_m)),
+                raw_fix.v_n.as_ref(),
+                self.cfg.gnss.velocity_time_offset_s,
+            );
+        }
+        // Onto the IMU's time line.
+        let fix = &GnssFix {
+            t_s: raw_fix.t_s + self.latency_s,
+            ..*raw_fix
+        };
+        // A fix stamped far ahead of the IMU is a bad receiver time: refusing it keeps it from
+        // making every later (good) fix look out of order.
+        if let Some(t) = self.t_s {
+            if fix.t_s > t + self.cfg.max_gnss_lead_s {
+                self.stats.gnss_future += 1;
+                self.report(UpdateReport::rejected(
+                    MeasKind::GnssPosition,
+                    fix.t_s,
+                    3,
+                    RejectReason::Future,
+                ));
+                return;
+            }
+        }
+        // Duplicated or out-of-order epochs never reach the filter. (A last time that is itself far
+        // ahead of the IMU came before the IMU started and cannot be trusted to order anything.)
+        let last_ok = match (self.last_gnss_t, self.t_s) {
+            (Some(last), Some(t)) if last > t + self.cfg.max_gnss_lead_s => None,
+            (last, _) => last,
+        };
+        if let Some(last) = last_ok {
             if fix.t_s <= last + T_EPS {
                 self.stats.gnss_stale += 1;
                 self.report(UpdateReport::rejected(
@@ -577,7 +708,7 @@ impl Engine {
         };
         self.last_gnss_t = Some(fix.t_s);
         // Position and velocity each go to the time line at their own time of validity.
-        let off = self.cfg.gnss.velocity_time_offset_s;
+        let off = self.velocity_time_offset_s();
         if off != 0.0 && fix.v_n.is_some() {
             let vel = GnssFix {
                 t_s: fix.t_s + off,
@@ -636,28 +767,30 @@ impl Engine {
             return None;
         }
         let mut inc = *raw;
+        let mut long_gap = None;
         if let Some(t) = self.t_s {
             let gap = inc.t_s - t;
-            if gap <= T_EPS {
+            let running = matches!(self.phase, Phase::Running(_));
+            if gap < -self.cfg.max_imu_gap_s {
+                // The IMU's time went back: it restarted (reboot, counter reset). A new time line.
+                self.reinitialize();
+            } else if gap <= T_EPS {
                 // Duplicate or out of order.
                 self.stats.imu_rejected += 1;
                 return None;
-            }
-            if gap > self.cfg.max_imu_gap_s {
-                self.stats.imu_rejected += 1;
+            } else if gap > self.cfg.reinit_after_gap_s
+                || (gap > self.cfg.max_imu_gap_s && !running)
+            {
+                // Too long to coast over (or nothing to coast yet): start again from this sample.
                 self.stats.imu_gaps += 1;
-                return None;
-            }
-            if (gap - inc.dt_s).abs() > 1e-6 {
-                // The increment does not start where the last one ended: a gap in the log. Coast over
-                // it with the increment's own mean rates.
-                if gap > inc.dt_s {
-                    self.stats.imu_gaps += 1;
+                self.stats.imu_long_gaps += 1;
+                self.reinitialize();
+            } else {
+                if gap > self.cfg.max_imu_gap_s {
+                    self.stats.imu_long_gaps += 1;
+                    long_gap = Some(gap);
                 }
-                let s = gap / inc.dt_s;
-                inc.dtheta_b *= s;
-                inc.dvel_b *= s;
-                inc.dt_s = gap;
+                self.coast_scale(&mut inc, gap);
             }
         }
         // Magnitudes no IMU on an aircraft can produce (100 g, 50 rad/s) are corrupt samples.
@@ -665,8 +798,82 @@ impl Engine {
             self.stats.imu_rejected += 1;
             return None;
         }
+        if let Some(gap) = long_gap {
+            self.after_long_gap(gap);
+        }
+        self.timing
+            .push_imu(raw.t_s, inc.dt_s, &raw.omega_b(), &raw.f_b());
+        if let Some(e) = self.timing.imu_latency() {
+            // At most a fifth of the sample interval per sample: the solution's times stay increasing.
+            let step = (e.value_s - self.latency_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
+            self.latency_s += step;
+        }
         self.stats.imu_samples += 1;
+        if self.vib.push(inc.dt_s, &raw.omega_b(), &raw.f_b()) {
+            self.model_dirty = true;
+        }
         self.still.push(&inc);
+        self.push_imu_timeline(inc, raw)
+    }
+
+    /// Stretches an increment that does not start where the last one ended over the gap (coasting on
+    /// its own mean rates).
+    fn coast_scale(&mut self, inc: &mut ImuIncrement, gap: f64) {
+        if (gap - inc.dt_s).abs() > 1e-6 {
+            // The increment does not start where the last one ended: a gap in the log. Coast over
+            // it with the increment's own mean rates.
+            if gap > inc.dt_s {
+                self.stats.imu_gaps += 1;
+            }
+            let s = gap / inc.dt_s;
+            inc.dtheta_b *= s;
+            inc.dvel_b *= s;
+            inc.dt_s = gap;
+        }
+    }
+
+    /// After coasting over a gap longer than `max_imu_gap_s`: the motion during it is unknown, so the
+    /// covariance grows by what a manoeuvring aircraft can do in that time (2 m/s², 5 °/s), and the
+    /// solution is `degraded` until GNSS is accepted again.
+    fn after_long_gap(&mut self, gap: f64) {
+        const ACCEL_MPS2: f64 = 2.0;
+        const RATE_RADPS: f64 = 5.0 * std::f64::consts::PI / 180.0;
+        if let Phase::Running(f) = &mut self.phase {
+            f.add_block_variance(idx::POS, (0.5 * ACCEL_MPS2 * gap * gap).powi(2));
+            f.add_block_variance(idx::VEL, (ACCEL_MPS2 * gap).powi(2));
+            f.add_block_variance(idx::ATT, (RATE_RADPS * gap).powi(2));
+            self.degraded_until_fix = true;
+        }
+        self.vib.restart_differences();
+    }
+
+    /// Forgets everything learned on the old time line; keeps the configuration, the counters and the
+    /// last GNSS position (for levelling).
+    fn reinitialize(&mut self) {
+        self.stats.reinits += 1;
+        self.phase = Phase::Levelling(Leveller::default());
+        self.t_s = None;
+        self.pending.clear();
+        self.last_gnss_t = None;
+        self.last_vel = None;
+        self.last_pos_accept_s = None;
+        self.first_pos_reject_s = None;
+        self.still = StillDetector::new(self.cfg.zupt.window_s.max(0.1));
+        self.last_zupt_s = f64::NEG_INFINITY;
+        self.last_raw = None;
+        self.monitor = None;
+        self.vib.restart_differences();
+        self.adapter = Adapter::new(self.cfg.adapt);
+        self.model_dirty = true;
+        self.degraded_until_fix = false;
+        self.init_t0 = None;
+        self.motion_lev = Leveller::default();
+        self.motion_start = false;
+        // The IMU's old time line is gone; the latency found on it is kept until a new estimate.
+        self.timing = TimingEstimator::new(self.cfg.timing);
+    }
+
+    fn push_imu_timeline(&mut self, mut inc: ImuIncrement, raw: &ImuIncrement) -> Option<Solution> {
         while let Some(front) = self.pending.front() {
             if front.t_s > inc.t_s + T_EPS {
                 break;
@@ -695,6 +902,8 @@ impl Engine {
     fn advance(&mut self, inc: &ImuIncrement) {
         match &mut self.phase {
             Phase::Levelling(lev) => {
+                let t0 = *self.init_t0.get_or_insert(inc.t_s - inc.dt_s);
+                self.motion_lev.push(inc);
                 let (fstd, w) = self.still.stats();
                 let moving = self.still.full()
                     && (fstd > 4.0 * self.cfg.zupt.max_accel_std_mps2
@@ -705,28 +914,70 @@ impl Engine {
                 } else {
                     lev.push(inc);
                 }
-                if lev.sum_t >= self.cfg.init.level_time_s {
+                // No stillness for long: the aircraft is flying (or the rotors turn). The mean specific
+                // force since the start is the tilt's best guess (accelerations average out); the
+                // GNSS-aided alignment corrects it from a wide σ.
+                let in_motion = lev.sum_t < self.cfg.init.level_time_s
+                    && inc.t_s - t0 >= self.cfg.init.motion_start_after_s;
+                if lev.sum_t >= self.cfg.init.level_time_s || in_motion {
+                    if in_motion {
+                        *lev = std::mem::take(&mut self.motion_lev);
+                        self.motion_start = true;
+                        self.stats.motion_starts += 1;
+                    }
                     let (roll, pitch) = lev.roll_pitch();
                     let mean_w = lev.sum_dtheta / lev.sum_t;
+                    let lev_t = lev.sum_t;
                     let mut bg = Vector3::zeros();
                     let q = quat_from_euler(roll, pitch, 0.0);
-                    if self.cfg.init.level_gyro_bias {
-                        // Earth rate: only its vertical part is known without a heading.
-                        if let Some(fix) = &self.last_fix {
-                            if let Some(p) = fix.pos {
-                                let down = Vector3::new(
-                                    0.0,
-                                    0.0,
-                                    -crate::nav::earth::OMEGA_IE * p.lat_rad.sin(),
-                                );
-                                bg = mean_w - q.inverse() * down;
+                    // The stationary mean rate is bias + Earth rate + white noise averaged over the
+                    // levelling time. Without a heading only the Earth rate's vertical part is known,
+                    // so the estimate is off by up to Ω·cos(lat) (11.5 °/h at 40°); with a given
+                    // heading it is exact.
+                    self.levelled_bias_sigma = None;
+                    if self.cfg.init.level_gyro_bias && !in_motion {
+                        let spec_sigma = self.cfg.imu.gyro_bias.initial_variance().sqrt();
+                        let q_gyro = self.process_model().q_gyro;
+                        let given_yaw = match self.level_yaw() {
+                            YawInit::Given { yaw_rad, .. } => Some(yaw_rad),
+                            _ => None,
+                        };
+                        let lat = self.last_fix.and_then(|f| f.pos).map(|p| p.lat_rad);
+                        let omega = crate::nav::earth::OMEGA_IE;
+                        let (w_ie_b, earth_err) = match (given_yaw, lat) {
+                            (Some(yaw), Some(lat)) => {
+                                let w_ie_n = omega * Vector3::new(lat.cos(), 0.0, -lat.sin());
+                                (quat_from_euler(roll, pitch, yaw).inverse() * w_ie_n, 0.0)
                             }
-                        } else {
-                            bg = mean_w;
+                            (None, Some(lat)) => (
+                                q.inverse() * Vector3::new(0.0, 0.0, -omega * lat.sin()),
+                                omega * lat.cos(),
+                            ),
+                            (_, None) => (Vector3::zeros(), omega),
+                        };
+                        // Per axis, the stationary mean is a measurement of the bias, with a σ from
+                        // the white noise in force (vibration included) over the levelling time and
+                        // the unknown part of the Earth rate. It replaces the spec's turn-on prior
+                        // (zero): MEMS turn-on biases are what datasheets understate most. Its σ is
+                        // the larger of its own and the prior's — unless the mean is more than 3σ
+                        // from the prior, which says the spec is wrong (a MEMS configured as tactical
+                        // grade) and leaves the measurement's σ alone.
+                        let mut sigma = Vector3::repeat(spec_sigma);
+                        for i in 0..3 {
+                            let m2 = q_gyro[i] / lev_t + earth_err * earth_err;
+                            let p2 = spec_sigma * spec_sigma;
+                            let z = mean_w[i] - w_ie_b[i];
+                            bg[i] = z;
+                            sigma[i] = if z * z > 9.0 * (p2 + m2) {
+                                m2.sqrt()
+                            } else {
+                                m2.max(p2).sqrt()
+                            };
                         }
+                        self.levelled_bias_sigma = Some(sigma);
                     }
-                    self.phase = match self.cfg.init.method {
-                        InitMethod::Level(YawInit::Unknown(acfg)) => {
+                    self.phase = match self.level_yaw() {
+                        YawInit::Unknown(acfg) => {
                             let lat = self
                                 .last_fix
                                 .and_then(|f| f.pos)
@@ -764,6 +1015,10 @@ impl Engine {
             }
             Phase::Aligning(a) => a.predict(inc),
             Phase::Running(f) => {
+                if self.model_dirty {
+                    f.set_model(effective_model(&self.base_model, &self.vib));
+                    self.model_dirty = false;
+                }
                 f.predict(inc);
                 if let Some(m) = self.monitor.as_mut() {
                     m.predict(inc, &f.sensor().bg_b);
@@ -772,26 +1027,80 @@ impl Engine {
         }
     }
 
+    /// The heading source after levelling (a restart of an engine given its state aligns in motion).
+    fn level_yaw(&self) -> YawInit {
+        match self.cfg.init.method {
+            // After a re-initialization a given heading is stale: align again.
+            InitMethod::Level(YawInit::Given { .. }) if self.stats.reinits > 0 => {
+                YawInit::Unknown(AlignConfig::default())
+            }
+            InitMethod::Level(y) => y,
+            InitMethod::Given(_) => YawInit::Unknown(AlignConfig::default()),
+        }
+    }
+
+    /// Tilt σ at the start of navigation.
+    fn start_tilt_sigma(&self) -> f64 {
+        let t = self
+            .cfg
+            .imu
+            .initial_attitude_sigma
+            .unwrap_or(self.cfg.init.tilt_sigma_rad)
+            .max(self.cfg.init.tilt_sigma_rad)
+            // Levelling reads a horizontal accelerometer bias as tilt.
+            .max(self.cfg.imu.accel_bias.initial_variance().sqrt() / super::imu_spec::G0);
+        if self.motion_start {
+            t.max(self.cfg.init.motion_tilt_sigma_rad)
+        } else {
+            t
+        }
+    }
+
+    /// The process model in force: the spec's, floored by the measured vibration.
+    pub fn process_model(&self) -> ProcessModel {
+        effective_model(&self.base_model, &self.vib)
+    }
+
+    /// The velocity's time of validity in use: the estimate once determined, else the configured one.
+    pub fn velocity_time_offset_s(&self) -> f64 {
+        self.timing
+            .velocity_offset()
+            .map(|e| e.value_s)
+            .unwrap_or(self.cfg.gnss.velocity_time_offset_s)
+    }
+
+    /// The IMU latency applied (and the estimate behind it).
+    pub fn imu_latency(&self) -> (f64, Option<TimeEstimate>) {
+        (self.latency_s, self.timing.imu_latency())
+    }
+
+    /// The velocity time-of-validity estimate, once determined.
+    pub fn velocity_offset_estimate(&self) -> Option<TimeEstimate> {
+        self.timing.velocity_offset()
+    }
+
+    /// The adaptive noise scales in force.
+    pub fn noise_scales(&self) -> NoiseScales {
+        self.adapter.scales()
+    }
+
+    /// The vibration measured on the IMU stream (white-noise densities² per axis), once known.
+    pub fn vibration(&self) -> Option<super::adapt::Vibration> {
+        self.vib.measured()
+    }
+
     fn align_context(&self) -> AlignContext {
         let spec = &self.cfg.imu;
         AlignContext {
             lever_arm_b: self.cfg.gnss.lever_arm_b,
-            model: ProcessModel::from_spec(spec),
-            gyro_bias_sigma: if self.cfg.init.level_gyro_bias {
-                spec.gyro_bias
-                    .initial_variance()
-                    .sqrt()
-                    .max(crate::nav::earth::OMEGA_IE)
-            } else {
-                spec.gyro_bias.initial_variance().sqrt()
-            },
+            model: self.process_model(),
+            gyro_bias_sigma: self
+                .levelled_bias_sigma
+                .unwrap_or_else(|| Vector3::repeat(spec.gyro_bias.initial_variance().sqrt())),
             accel_bias_sigma: spec.accel_bias.initial_variance().sqrt(),
             gyro_scale_sigma: spec.gyro_scale_sigma,
             accel_scale_sigma: spec.accel_scale_sigma,
-            tilt_sigma_rad: spec
-                .initial_attitude_sigma
-                .unwrap_or(self.cfg.init.tilt_sigma_rad)
-                .max(self.cfg.init.tilt_sigma_rad),
+            tilt_sigma_rad: self.start_tilt_sigma(),
             vel_sigma_min_mps: self.cfg.init.vel_sigma_mps,
             pos_sigma_min_m: self.cfg.init.pos_sigma_min_m,
             cov_interval_s: self.cfg.cov_interval_s,
@@ -801,7 +1110,7 @@ impl Engine {
 
     /// Starts the main filter from an alignment hand-over.
     fn start_from(&self, h: Handover) -> Filter {
-        let model = ProcessModel::from_spec(&self.cfg.imu);
+        let model = self.process_model();
         let mut f = match h {
             Handover::Sigma { nav, err, sigma } => self.make_filter(nav, err, &sigma),
             Handover::Covariance(start) => {
@@ -892,6 +1201,8 @@ impl Engine {
             .filter(|(t, _, _)| (fix.t_s - t).abs() <= 0.5)
             .map(|(_, v, s)| (v, s));
         let lever = self.cfg.gnss.lever_arm_b;
+        let level_yaw = self.level_yaw();
+        let tilt_sigma = self.start_tilt_sigma();
         let mut done: Vec<UpdateReport> = Vec::new();
         if let Phase::Aligning(a) = &mut self.phase {
             let (reps, handover) = a.on_fix(&fix, &std_p, &std_v);
@@ -917,18 +1228,16 @@ impl Engine {
                     self.last_fix = Some(fix);
                     return;
                 };
-                let yaw = match self.cfg.init.method {
-                    InitMethod::Level(YawInit::Given { yaw_rad, sigma_rad }) => {
-                        Some((yaw_rad, sigma_rad))
-                    }
-                    InitMethod::Level(YawInit::GnssCourse {
+                let yaw = match level_yaw {
+                    YawInit::Given { yaw_rad, sigma_rad } => Some((yaw_rad, sigma_rad)),
+                    YawInit::GnssCourse {
                         min_speed_mps,
                         sigma_rad,
-                    }) => recent_vel
+                    } => recent_vel
                         .map(|(v, _)| (v.y.atan2(v.x), (v.x * v.x + v.y * v.y).sqrt()))
                         .filter(|(_, speed)| *speed >= min_speed_mps)
                         .map(|(c, _)| (c, sigma_rad)),
-                    InitMethod::Given(_) | InitMethod::Level(YawInit::Unknown(_)) => None,
+                    YawInit::Unknown(_) => None,
                 };
                 if let Some((yaw, yaw_sigma)) = yaw {
                     let (roll, pitch, _) = euler_from_quat(q_nb);
@@ -942,25 +1251,16 @@ impl Engine {
                         q_nb: q,
                     };
                     let spec = &self.cfg.imu;
-                    let tilt = spec
-                        .initial_attitude_sigma
-                        .unwrap_or(self.cfg.init.tilt_sigma_rad)
-                        .max(self.cfg.init.tilt_sigma_rad);
+                    let tilt = tilt_sigma;
                     let pos_sigma = std_p.map(|s| s.max(self.cfg.init.pos_sigma_min_m));
                     let vel_sigma = if let Some((_, sv)) = recent_vel {
                         sv.map(|s| s.max(self.cfg.init.vel_sigma_mps))
                     } else {
                         Vector3::repeat(self.cfg.init.vel_sigma_mps.max(1.0))
                     };
-                    let gb_sigma = if self.cfg.init.level_gyro_bias {
-                        // The horizontal Earth rate was not removed.
-                        spec.gyro_bias
-                            .initial_variance()
-                            .sqrt()
-                            .max(crate::nav::earth::OMEGA_IE)
-                    } else {
-                        spec.gyro_bias.initial_variance().sqrt()
-                    };
+                    let gb_sigma = self.levelled_bias_sigma.unwrap_or_else(|| {
+                        Vector3::repeat(spec.gyro_bias.initial_variance().sqrt())
+                    });
                     let sigma = InitialSigma {
                         pos_ned_m: pos_sigma,
                         vel_ned_mps: vel_sigma,
@@ -980,18 +1280,60 @@ impl Engine {
                 }
             }
             Phase::Running(filter) => {
+                let scales = self.adapter.scales();
+                let std_p = std_p * scales.gnss_position.sqrt();
+                let std_v = std_v * scales.gnss_velocity.sqrt();
                 if self.cfg.gnss.use_position {
                     if let Some(pos) = &fix.pos {
-                        let r = filter.update_position(pos, &std_p, &lever);
+                        // Overconfident and drifting: fade the covariance before the update.
+                        let lambda = self.adapter.fading(
+                            GnssKind::Position,
+                            filter.gnss_hph_trace(&lever, false),
+                            std_p.norm_squared(),
+                        );
+                        if lambda > 1.0 {
+                            filter.inflate_covariance(lambda);
+                            self.stats.fadings += 1;
+                            self.stats.max_fading = self.stats.max_fading.max(lambda);
+                        }
+                        let mut r = filter.update_position(pos, &std_p, &lever);
+                        self.adapter.on_update(
+                            GnssKind::Position,
+                            r.nis,
+                            r.dim,
+                            filter.gate_threshold(3),
+                            &Vector3::from(r.innovation),
+                            &normalized_innovation(&r),
+                        );
+                        if !r.accepted && r.reason == Some(RejectReason::Gate) {
+                            let innov = Vector3::from(r.innovation);
+                            let sigma = Vector3::from(r.innovation_std).norm();
+                            if self
+                                .adapter
+                                .on_rejected(GnssKind::Position, fix.t_s, &innov, sigma)
+                                == Verdict::Diverged
+                            {
+                                // Consecutive fixes agree with each other and not with the filter:
+                                // the filter is overconfident. Inflate so that this fix passes.
+                                filter.inflate_covariance(divergence_inflation(&r));
+                                self.stats.divergences += 1;
+                                done.push(r);
+                                r = filter.update_position(pos, &std_p, &lever);
+                            }
+                        }
                         if r.accepted {
+                            self.adapter.on_accepted(GnssKind::Position);
                             self.stats.pos_accepted += 1;
                             self.last_pos_accept_s = Some(fix.t_s);
                             self.first_pos_reject_s = None;
+                            self.degraded_until_fix = false;
                         } else {
                             self.stats.pos_rejected += 1;
                             let first = *self.first_pos_reject_s.get_or_insert(fix.t_s);
                             if fix.t_s - first >= self.cfg.reset_after_s {
-                                // The filter and GNSS disagree persistently: trust GNSS.
+                                // Inflation did not bring the filter back: trust GNSS, and admit that
+                                // attitude and biases are uncertain too.
+                                filter.inflate_covariance(100.0);
                                 let v = fix.v_n.as_ref().map(|v| (v, &std_v));
                                 filter.reset_pos_vel(pos, &std_p, v, &lever);
                                 self.stats.resets += 1;
@@ -1004,11 +1346,46 @@ impl Engine {
                 }
                 if self.cfg.gnss.use_velocity {
                     if let Some(v) = &fix.v_n {
-                        let r = filter.update_velocity(v, &std_v, &lever);
+                        // Overconfident and drifting: fade the covariance before the update.
+                        let lambda = self.adapter.fading(
+                            GnssKind::Velocity,
+                            filter.gnss_hph_trace(&lever, true),
+                            std_v.norm_squared(),
+                        );
+                        if lambda > 1.0 {
+                            filter.inflate_covariance(lambda);
+                            self.stats.fadings += 1;
+                            self.stats.max_fading = self.stats.max_fading.max(lambda);
+                        }
+                        let mut r = filter.update_velocity(v, &std_v, &lever);
+                        self.adapter.on_update(
+                            GnssKind::Velocity,
+                            r.nis,
+                            r.dim,
+                            filter.gate_threshold(3),
+                            &Vector3::from(r.innovation),
+                            &normalized_innovation(&r),
+                        );
+                        if !r.accepted && r.reason == Some(RejectReason::Gate) {
+                            let innov = Vector3::from(r.innovation);
+                            let sigma = Vector3::from(r.innovation_std).norm();
+                            if self
+                                .adapter
+                                .on_rejected(GnssKind::Velocity, fix.t_s, &innov, sigma)
+                                == Verdict::Diverged
+                            {
+                                filter.inflate_covariance(divergence_inflation(&r));
+                                self.stats.divergences += 1;
+                                done.push(r);
+                                r = filter.update_velocity(v, &std_v, &lever);
+                            }
+                        }
                         if r.accepted {
+                            self.adapter.on_accepted(GnssKind::Velocity);
                             self.stats.vel_accepted += 1;
                             if !self.cfg.gnss.use_position {
                                 self.last_pos_accept_s = Some(fix.t_s);
+                                self.degraded_until_fix = false;
                             }
                         } else {
                             self.stats.vel_rejected += 1;
@@ -1041,6 +1418,11 @@ impl Engine {
                 }
             }
         }
+        self.model_dirty = true;
+        self.stats.outliers = self.adapter.outliers;
+        let sc = self.adapter.scales();
+        self.stats.max_gnss_pos_scale = self.stats.max_gnss_pos_scale.max(sc.gnss_position);
+        self.stats.max_gnss_vel_scale = self.stats.max_gnss_vel_scale.max(sc.gnss_velocity);
         for r in done {
             self.report(r);
         }
@@ -1074,7 +1456,7 @@ impl Engine {
         if let Phase::Aligning(a) = &self.phase {
             let s = a.snapshot()?;
             return Some(Solution {
-                t_s: s.t_s,
+                t_s: s.t_s - self.latency_s,
                 mode: Mode::Align,
                 pos: s.pos,
                 v_n: s.v_n,
@@ -1111,7 +1493,10 @@ impl Engine {
         }
         let mode = if realigning {
             Mode::Align
-        } else if since > self.cfg.degraded_after_s || horiz > self.cfg.degraded_std_m {
+        } else if self.degraded_until_fix
+            || since > self.cfg.degraded_after_s
+            || horiz > self.cfg.degraded_std_m
+        {
             Mode::Degraded
         } else if since > self.cfg.coast_after_s {
             Mode::Coast
@@ -1119,7 +1504,7 @@ impl Engine {
             Mode::Nav
         };
         Some(Solution {
-            t_s: nav.t_s,
+            t_s: nav.t_s - self.latency_s,
             mode,
             pos: nav.pos,
             v_n: nav.v_n,
@@ -1156,4 +1541,41 @@ impl Engine {
     pub fn earth(&self) -> Option<EarthAt> {
         self.filter().map(|f| EarthAt::new(&f.nav().pos))
     }
+}
+
+/// The spec's process model floored by the measured vibration.
+fn effective_model(base: &ProcessModel, vib: &VibrationMeter) -> ProcessModel {
+    let mut m = *base;
+    if let Some(v) = vib.floor() {
+        for i in 0..3 {
+            m.q_gyro[i] = m.q_gyro[i].max(v.q_gyro[i]);
+            m.q_accel[i] = m.q_accel[i].max(v.q_accel[i]);
+        }
+    }
+    m
+}
+
+/// The innovation divided by its σ, per component.
+fn normalized_innovation(r: &UpdateReport) -> Vector3<f64> {
+    Vector3::from_fn(|i, _| {
+        if i < r.dim && r.innovation_std[i] > 0.0 {
+            r.innovation[i] / r.innovation_std[i]
+        } else {
+            0.0
+        }
+    })
+}
+
+/// How much to inflate the covariance on divergence: enough that the rejected innovation would have
+/// been at a quarter of the gate (bounded).
+fn divergence_inflation(r: &UpdateReport) -> f64 {
+    (4.0 * r.test_ratio).clamp(2.0, 1e6)
+}
+
+fn check_position_opt(f: &GnssFix) -> bool {
+    f.pos.as_ref().is_none_or(|p| check_position(p).is_ok())
+}
+
+fn check_velocity_opt(f: &GnssFix) -> bool {
+    f.v_n.as_ref().is_none_or(|v| check_velocity(v).is_ok())
 }

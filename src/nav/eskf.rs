@@ -156,6 +156,8 @@ pub enum RejectReason {
     Numerical,
     /// The measurement is older than the filter can apply.
     Stale,
+    /// Stamped too far ahead of the IMU: a bad receiver time.
+    Future,
 }
 
 /// The result of one measurement update: the filter's health as data (PX4 style).
@@ -277,7 +279,8 @@ pub struct InitialSigma {
     pub vel_ned_mps: Vector3<f64>,
     /// Attitude error σ (north, east, down axes) [rad]; the down axis is the heading.
     pub att_rad: Vector3<f64>,
-    pub gyro_bias: f64,
+    /// Per body axis (levelling can know one axis far better than another).
+    pub gyro_bias: Vector3<f64>,
     pub accel_bias: f64,
     pub gyro_scale: f64,
     pub accel_scale: f64,
@@ -302,7 +305,7 @@ impl<const N: usize> Eskf<N> {
             p[(idx::POS + i, idx::POS + i)] = sigma.pos_ned_m[i].powi(2);
             p[(idx::VEL + i, idx::VEL + i)] = sigma.vel_ned_mps[i].powi(2);
             p[(idx::ATT + i, idx::ATT + i)] = sigma.att_rad[i].powi(2);
-            p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias.powi(2);
+            p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias[i].powi(2);
             p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias.powi(2);
             if Self::HAS_SCALE {
                 p[(idx::SG + i, idx::SG + i)] = sigma.gyro_scale.powi(2);
@@ -348,7 +351,7 @@ impl<const N: usize> Eskf<N> {
             pos_ned_m: Vector3::zeros(),
             vel_ned_mps: Vector3::zeros(),
             att_rad: Vector3::zeros(),
-            gyro_bias: 0.0,
+            gyro_bias: Vector3::zeros(),
             accel_bias: 0.0,
             gyro_scale: 0.0,
             accel_scale: 0.0,
@@ -606,6 +609,19 @@ impl<const N: usize> Eskf<N> {
         h
     }
 
+    /// tr(H·P·Hᵀ) of a GNSS position (`velocity` false) or velocity update now: the filter's own share
+    /// of the innovation variance, before the update (for the adaptive fading factor).
+    pub fn gnss_hph_trace(&mut self, lever_arm_b: &Vector3<f64>, velocity: bool) -> f64 {
+        self.flush_covariance();
+        let h = if velocity {
+            let omega = self.omega_ib_b();
+            self.velocity_jacobian(lever_arm_b, &omega)
+        } else {
+            self.position_jacobian(lever_arm_b)
+        };
+        (h * self.p * h.transpose()).trace()
+    }
+
     /// A generic linear(ized) update `y = H·δx + v`, `v ~ N(0, R)`, gated at χ² threshold `gate`.
     /// On any failure the state and covariance are left untouched and the report says why.
     pub fn update<const M: usize>(
@@ -715,6 +731,30 @@ impl<const N: usize> Eskf<N> {
         if let Some((v, s)) = v_n {
             self.nav.v_n = *v;
             clear(idx::VEL, s);
+        }
+        self.apply_floors();
+    }
+
+    /// Multiplies the whole covariance by `s` (≥ 1): the filter admits it was overconfident, keeping the
+    /// correlations it learned (used on divergence, so that the next fix passes the gate).
+    pub fn inflate_covariance(&mut self, s: f64) {
+        if !(s.is_finite() && s >= 1.0) {
+            return;
+        }
+        self.flush_covariance();
+        self.p *= s;
+        self.apply_floors();
+    }
+
+    /// Adds `var` to the diagonal of the 3-state block at `base` (e.g. after an IMU gap: the motion
+    /// during the gap is unknown).
+    pub fn add_block_variance(&mut self, base: usize, var: f64) {
+        if !(var.is_finite() && var > 0.0) || base + 3 > N {
+            return;
+        }
+        self.flush_covariance();
+        for i in base..base + 3 {
+            self.p[(i, i)] += var;
         }
         self.apply_floors();
     }
@@ -990,7 +1030,7 @@ mod tests {
             pos_ned_m: Vector3::repeat(1.0),
             vel_ned_mps: Vector3::repeat(0.1),
             att_rad: Vector3::repeat(0.01),
-            gyro_bias: 1e-4,
+            gyro_bias: Vector3::repeat(1e-4),
             accel_bias: 1e-2,
             gyro_scale: 1e-3,
             accel_scale: 1e-3,

@@ -123,6 +123,18 @@ impl ImuSpec {
         .expect("built-in spec is valid")
     }
 
+    /// The spec assumed when a configuration gives none: the MEMS IMUs that fly on drones and
+    /// helicopters, from consumer to industrial grade. Gyro: ARW 0.3 °/√h, turn-on bias σ 0.1 °/s
+    /// (biases up to 0.2–0.3 °/s are within 2–3 σ), bias instability 10 °/h over 10 min; accelerometer:
+    /// VRW 0.1 m/s/√h, turn-on bias σ 20 mg (50 mg within 2.5 σ), instability 0.5 mg over 10 min. The
+    /// white noise is a floor only: the filter raises it to the vibration it measures on the stream
+    /// (src/nav/adapt.rs).
+    pub fn mems_default() -> ImuSpec {
+        DEFAULT_SPEC_CONFIG
+            .to_spec()
+            .expect("built-in spec is valid")
+    }
+
     /// A consumer-grade MEMS: gyro ARW 0.75 °/√h, bias instability 10 °/h.
     pub fn mems_consumer_grade() -> ImuSpec {
         ImuSpecConfig {
@@ -400,6 +412,27 @@ impl PerAxis {
     }
 }
 
+/// The datasheet form of [`ImuSpec::mems_default`].
+pub const DEFAULT_SPEC_CONFIG: ImuSpecConfig = ImuSpecConfig {
+    gyro_arw_deg_per_sqrt_h: Some(PerAxis::All(0.3)),
+    gyro_bias_instability_deg_per_h: Some(10.0),
+    gyro_bias_corr_time_s: Some(600.0),
+    gyro_bias_initial_deg_per_h: Some(360.0),
+    gyro_bias_rw_deg_per_h_per_sqrt_h: None,
+    gyro_scale_factor_ppm: None,
+    accel_vrw_mps_per_sqrt_h: Some(PerAxis::All(0.1)),
+    accel_bias_instability_mg: Some(0.5),
+    accel_bias_corr_time_s: Some(600.0),
+    accel_bias_initial_mg: Some(20.0),
+    accel_bias_rw_mps2_per_sqrt_h: None,
+    accel_scale_factor_ppm: None,
+    vendor_table: None,
+    state_space: None,
+};
+
+/// What navfuse says when it assumes [`ImuSpec::mems_default`].
+pub const DEFAULT_SPEC_NOTE: &str = "no [imu] spec given: assuming a drone/helicopter MEMS IMU (gyro 0.3 °/√h, turn-on bias σ 0.1 °/s, instability 10 °/h; accel 0.1 m/s/√h, turn-on bias σ 20 mg), with the white noise raised to the vibration measured on the stream";
+
 /// The `[imu]` table of a config file, in human units. Exactly one of the three forms is used.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -510,6 +543,32 @@ impl ImuSpecConfig {
                 position_rw: 0.0,
             }
         } else {
+            // A sensor whose bias (or white noise) the datasheet form leaves out entirely is not
+            // perfect: its terms come from the default spec rather than zero.
+            let d = &DEFAULT_SPEC_CONFIG;
+            let mut c = self.clone();
+            if c.gyro_arw_deg_per_sqrt_h.is_none() {
+                c.gyro_arw_deg_per_sqrt_h = d.gyro_arw_deg_per_sqrt_h;
+            }
+            if c.accel_vrw_mps_per_sqrt_h.is_none() {
+                c.accel_vrw_mps_per_sqrt_h = d.accel_vrw_mps_per_sqrt_h;
+            }
+            if c.gyro_bias_initial_deg_per_h.is_none()
+                && c.gyro_bias_instability_deg_per_h.is_none()
+                && c.gyro_bias_rw_deg_per_h_per_sqrt_h.is_none()
+            {
+                c.gyro_bias_initial_deg_per_h = d.gyro_bias_initial_deg_per_h;
+                c.gyro_bias_instability_deg_per_h = d.gyro_bias_instability_deg_per_h;
+                c.gyro_bias_corr_time_s = d.gyro_bias_corr_time_s;
+            }
+            if c.accel_bias_initial_mg.is_none()
+                && c.accel_bias_instability_mg.is_none()
+                && c.accel_bias_rw_mps2_per_sqrt_h.is_none()
+            {
+                c.accel_bias_initial_mg = d.accel_bias_initial_mg;
+                c.accel_bias_instability_mg = d.accel_bias_instability_mg;
+                c.accel_bias_corr_time_s = d.accel_bias_corr_time_s;
+            }
             let deg_h = DEG / 3600.0;
             let tau = |v: Option<f64>| v.unwrap_or(3600.0);
             ImuSpec {
@@ -522,18 +581,17 @@ impl ImuSpecConfig {
                     .map(|v| v.scaled(1.0 / 60.0))
                     .unwrap_or([0.0; 3]),
                 gyro_bias: ErrorProcess {
-                    initial_sigma: self.gyro_bias_initial_deg_per_h.unwrap_or(0.0) * deg_h,
-                    gm_sigma: self.gyro_bias_instability_deg_per_h.unwrap_or(0.0) * deg_h,
-                    gm_tau_s: tau(self.gyro_bias_corr_time_s),
+                    initial_sigma: c.gyro_bias_initial_deg_per_h.unwrap_or(0.0) * deg_h,
+                    gm_sigma: c.gyro_bias_instability_deg_per_h.unwrap_or(0.0) * deg_h,
+                    gm_tau_s: tau(c.gyro_bias_corr_time_s),
                     // [°/h/√h] → [rad/s/√s]
-                    rw_density: self.gyro_bias_rw_deg_per_h_per_sqrt_h.unwrap_or(0.0) * deg_h
-                        / 60.0,
+                    rw_density: c.gyro_bias_rw_deg_per_h_per_sqrt_h.unwrap_or(0.0) * deg_h / 60.0,
                 },
                 accel_bias: ErrorProcess {
-                    initial_sigma: self.accel_bias_initial_mg.unwrap_or(0.0) * 1e-3 * G0,
-                    gm_sigma: self.accel_bias_instability_mg.unwrap_or(0.0) * 1e-3 * G0,
-                    gm_tau_s: tau(self.accel_bias_corr_time_s),
-                    rw_density: self.accel_bias_rw_mps2_per_sqrt_h.unwrap_or(0.0) / 60.0,
+                    initial_sigma: c.accel_bias_initial_mg.unwrap_or(0.0) * 1e-3 * G0,
+                    gm_sigma: c.accel_bias_instability_mg.unwrap_or(0.0) * 1e-3 * G0,
+                    gm_tau_s: tau(c.accel_bias_corr_time_s),
+                    rw_density: c.accel_bias_rw_mps2_per_sqrt_h.unwrap_or(0.0) / 60.0,
                 },
                 gyro_scale_sigma: 0.0,
                 accel_scale_sigma: 0.0,

@@ -1,6 +1,7 @@
 //! The estimator core (pure): earth model, rotations, strapdown mechanization, error-state EKF, GNSS
 //! measurement models, initialization and the navigation engine. See the crate docs for frames.
 
+pub mod adapt;
 pub mod align;
 pub mod earth;
 pub mod engine;
@@ -10,6 +11,7 @@ pub mod imu_spec;
 pub mod mech;
 pub mod rotation;
 pub mod stats;
+pub mod timing;
 
 pub use engine::{Engine, EngineConfig, Mode, Solution};
 pub use gnss::GnssFix;

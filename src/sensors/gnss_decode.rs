@@ -659,9 +659,12 @@ fn next_day(d: Date) -> Date {
 }
 
 fn ubx_fix(p: &ubx::NavPvt, week: Option<i64>) -> DecodedFix {
+    let fix_ok = p.gnss_fix_ok() && !p.invalid_llh && matches!(p.fix_type, 2..=4);
     let mut f = DecodedFix {
         protocol: Some(Protocol::Ubx),
-        t_gps_sow: Some(p.itow_ms as f64 / 1000.0),
+        // A receiver without a fix and without validTime has no GPS time yet: its iTOW would move the
+        // clock map and the order check.
+        t_gps_sow: (fix_ok || p.valid_time()).then_some(p.itow_ms as f64 / 1000.0),
         gps_week: week,
         num_sv: Some(p.num_sv as u32),
         ..Default::default()
@@ -671,7 +674,6 @@ fn ubx_fix(p: &ubx::NavPvt, week: Option<i64>) -> DecodedFix {
             p.year, p.month, p.day, p.hour, p.min, p.sec, p.nano_ns,
         ));
     }
-    let fix_ok = p.gnss_fix_ok() && !p.invalid_llh && matches!(p.fix_type, 2..=4);
     f.quality = if !fix_ok {
         Quality::NoFix
     } else if p.fix_type == 2 {

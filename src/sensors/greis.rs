@@ -413,6 +413,10 @@ fn decode_np(text: &[u8]) -> Result<Np, GreisError> {
     if !alt.is_finite() || !(0.0..24.0).contains(&hh) || !(0.0..60.0).contains(&mm) {
         return Err(bad(4));
     }
+    // Seconds up to 60.999… (a leap second), never negative or NaN.
+    if !(0.0..61.0).contains(&ss) {
+        return Err(bad(1));
+    }
     Ok(Np {
         valid,
         utc_s: hh * 3600.0 + mm * 60.0 + ss,

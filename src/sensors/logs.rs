@@ -230,14 +230,21 @@ impl<R: BufRead> Iterator for ImuLogReader<R> {
 #[derive(Debug, Clone, Default)]
 pub struct IncrementBuilder {
     prev: Option<ImuRecord>,
+    /// The last regular interval, for increment rows after a gap.
+    last_dt: Option<f64>,
 }
 
 impl IncrementBuilder {
     /// Feeds one record (already on the body frame and the filter's time base); returns the increment
-    /// it completes. Records whose time does not advance are dropped (`None`).
+    /// it completes. Records whose time does not advance are dropped (`None`); a time more than a
+    /// second back is a new time line (the IMU restarted): it starts a new interval.
     pub fn push(&mut self, rec: ImuRecord) -> Option<ImuIncrement> {
         let prev = self.prev;
         if let Some(p) = prev {
+            if rec.t_s() < p.t_s() - 1.0 {
+                self.prev = Some(rec);
+                return None;
+            }
             if rec.t_s() <= p.t_s() {
                 return None;
             }
@@ -245,6 +252,15 @@ impl IncrementBuilder {
         self.prev = Some(rec);
         let p = prev?;
         let dt = rec.t_s() - p.t_s();
+        // An increment row after a gap holds one sample's worth, not the gap's: it keeps the regular
+        // interval, and the engine sees (and coasts over) the gap from the times.
+        let regular = match self.last_dt {
+            Some(l) if dt > 2.5 * l => l,
+            _ => {
+                self.last_dt = Some(dt);
+                dt
+            }
+        };
         Some(match (p, rec) {
             (
                 ImuRecord::Rate {
@@ -261,7 +277,7 @@ impl IncrementBuilder {
                 },
             ) => ImuIncrement {
                 t_s,
-                dt_s: dt,
+                dt_s: regular,
                 dtheta_b,
                 dvel_b,
             },

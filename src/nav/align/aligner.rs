@@ -136,7 +136,8 @@ pub struct AlignSnapshot {
 pub struct AlignContext {
     pub lever_arm_b: Vector3<f64>,
     pub model: ProcessModel,
-    pub gyro_bias_sigma: f64,
+    /// Per body axis [rad/s].
+    pub gyro_bias_sigma: Vector3<f64>,
     pub accel_bias_sigma: f64,
     pub gyro_scale_sigma: f64,
     pub accel_scale_sigma: f64,

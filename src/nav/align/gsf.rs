@@ -40,6 +40,10 @@ use crate::nav::rotation::{heading_of, quat_from_rotvec, rot_z, wrap_pi};
 use nalgebra::{Matrix2, Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use std::f64::consts::PI;
 
+/// The step at which the configured noise σ of the bank are per-step values [s]; the bank scales them to
+/// densities so that its behaviour does not depend on the IMU rate.
+pub const NOISE_REF_DT_S: f64 = 0.01;
+
 /// Settings of the bank (all have documented defaults, see [`GsfConfig::default`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GsfConfig {
@@ -76,7 +80,8 @@ impl Default for GsfConfig {
             gyro_bias_gain: 0.04,
             vel_std_min_mps: 0.05,
             innov_clip_sigma: 5.0,
-            gap_s: 1.0,
+            // A 1 Hz receiver that misses one epoch is not a gap.
+            gap_s: 2.5,
             tilt_noise_factor: 1.0,
             min_weight: 1e-5,
         }
@@ -255,8 +260,10 @@ impl GsfBank {
             let w_n = best.c_nb * (inc.omega_b() - best.gyro_bias) + earth_d;
             self.psi_free = wrap_pi(self.psi_free + w_n.z * dt);
         }
-        let q_var = (cfg.accel_noise_mps2 * dt).powi(2);
-        let yaw_var = (cfg.gyro_noise_radps * dt).powi(2);
+        // Noise per unit time, not per step: the same bank at 100, 200 or 1000 Hz. The densities are the
+        // configured σ over the reference step (the 100 Hz the defaults were measured at).
+        let q_var = cfg.accel_noise_mps2.powi(2) * dt * NOISE_REF_DT_S;
+        let yaw_var = cfg.gyro_noise_radps.powi(2) * dt * NOISE_REF_DT_S;
         for m in &mut self.models {
             let omega = inc.omega_b() - m.gyro_bias;
             let c_bn = m.c_nb.transpose();
@@ -330,7 +337,7 @@ impl GsfBank {
         if let Some((t0, v0)) = self.last_vel {
             let dt = t_s - t0;
             let k = (10.0 * dt * self.cfg.tilt_gain).min(1.0);
-            if dt > 1e-3 && dt < 1.0 && k < 2.0 {
+            if dt > 1e-3 && dt <= self.cfg.gap_s && k < 2.0 {
                 // Noise of the low-passed differenced velocity on two axes, over g²: 4·σ_v²·k /
                 // (g²·Δt²·(2 − k)); ×0.35 calibrates it to the noise-only case (smooth simulated
                 // flight, 10 Hz, σ_v 0.05 m/s: 0.9° measured, 1.15° floor).
@@ -339,7 +346,7 @@ impl GsfBank {
                     0.35 * 4.0 * var_v * k / (9.80665f64.powi(2) * dt * dt * (2.0 - k));
             }
             for m in &mut self.models {
-                if dt > 1e-3 && dt < 1.0 {
+                if dt > 1e-3 && dt <= self.cfg.gap_s {
                     let a_b = m.c_nb.transpose() * ((v_n - v0) / dt);
                     m.a_b_lp = Some(match m.a_b_lp {
                         Some(prev) => prev + (a_b - prev) * k,

@@ -115,7 +115,7 @@ impl SinCosAligner {
         for i in 0..3 {
             p[(idx::POS + i, idx::POS + i)] = sigma.pos_ned_m[i].powi(2);
             p[(idx::VEL + i, idx::VEL + i)] = sigma.vel_ned_mps[i].powi(2);
-            p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias.powi(2);
+            p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias[i].powi(2);
             p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias.powi(2);
         }
         // Tilt uncertainty only: the heading in g is 0 by definition; α carries the unknown.

@@ -1,0 +1,406 @@
+//! Online estimation of the two timing errors that no installer measures and that dominate a MEMS
+//! GNSS/INS on real data: the IMU's latency against GNSS time, and the GNSS velocity's time of validity
+//! relative to its stamp. Pure, streaming, bounded memory.
+//!
+//! **Velocity time of validity τ_v.** A receiver that derives velocity over its last epoch interval
+//! reports the motion of half an interval earlier. With positions p and reported velocities v at epochs
+//! i − 1, i, i + 1, the central difference d_i = (p_{i+1} − p_{i−1}) / (t_{i+1} − t_{i−1}) is the velocity
+//! at t_i (to second order), and v_i = v(t_i + τ_v) ≈ d_i + τ_v·a_i with a_i the acceleration from the
+//! reported velocities. Least squares over the horizontal components of all epochs: τ_v = Σ(v − d)·a /
+//! Σa², with its σ from the residual. Needs accelerations (speed changes or turns).
+//!
+//! **IMU latency L.** The vertical angular rate from the gyros (ω projected on the accelerometer's low-
+//! passed "up", so no attitude is needed) is integrated to a yaw ψ_imu(t) on the IMU's time base. The
+//! course rate of the GNSS velocity over the same epochs, r_i = Δcourse / (t_{i+1} − t_{i−1}) at t_i + τ_v,
+//! is compared with the IMU's yaw change over the same interval shifted by each candidate lag
+//! (−`max_lag_s` … +`max_lag_s` in 5 ms steps): the cost Σ(r − x_L − b)² with a common gyro bias b is
+//! accumulated per lag, and its minimum (refined by a parabola through the neighbours) is the latency
+//! (the IMU's stamps are late by L when L > 0). The box filter of the central difference is the same on
+//! both sides, so the comparison is exact for any motion. Only epochs faster than `min_speed_mps` enter
+//! (the course is noise when slow). The estimate is used once the turning seen is enough to fix it
+//! (`min_turn_rad2_s2`) and its curvature gives a σ below `max_sigma_s`. This is the hand procedure of
+//! config/flights/rtklibexplorer-drive-0708.toml, run continuously.
+//!
+//! Valid for vehicles whose course follows their heading over a turn (cars, fixed wings, helicopters in
+//! forward flight; sideslip that is constant over the half-second window cancels in the difference).
+
+use nalgebra::Vector3;
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimingConfig {
+    /// Estimate the IMU latency (and apply it).
+    pub imu_latency: bool,
+    /// Estimate the velocity's time of validity (and apply it in place of the configured one).
+    pub velocity_offset: bool,
+    /// Search range of the IMU latency [s].
+    pub max_lag_s: f64,
+    /// Epochs slower than this do not enter the latency estimate [m/s].
+    pub min_speed_mps: f64,
+    /// Turning needed before the latency is used: Σ (r − r̄)² over the epochs [rad²/s²].
+    pub min_turn_rad2_s2: f64,
+    /// σ below which an estimate is used [s].
+    pub max_sigma_s: f64,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        TimingConfig {
+            imu_latency: true,
+            velocity_offset: true,
+            max_lag_s: 0.5,
+            min_speed_mps: 3.0,
+            min_turn_rad2_s2: 2.0,
+            max_sigma_s: 0.01,
+        }
+    }
+}
+
+const LAG_STEP_S: f64 = 0.005;
+
+/// An estimate with its σ [s].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TimeEstimate {
+    pub value_s: f64,
+    pub sigma_s: f64,
+    /// Epochs that entered it.
+    pub epochs: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Epoch {
+    t_s: f64,
+    pos_ned_m: Option<Vector3<f64>>,
+    v_n: Vector3<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct TimingEstimator {
+    cfg: TimingConfig,
+    /// (IMU time, integrated vertical rate) over the last few seconds.
+    psi: VecDeque<(f64, f64)>,
+    psi_now: f64,
+    up_lp: Option<Vector3<f64>>,
+    /// The last three GNSS epochs.
+    epochs: VecDeque<Epoch>,
+    /// Course-rate triples waiting for IMU data past them: (t_a, t_b, course rate).
+    waiting: VecDeque<(f64, f64, f64)>,
+    /// Per lag: n, Σe, Σe² with e = r − x_L.
+    n: u64,
+    sum_e: Vec<f64>,
+    sum_e2: Vec<f64>,
+    sum_r: f64,
+    sum_r2: f64,
+    /// Velocity offset regression.
+    v_sum_ea: f64,
+    v_sum_aa: f64,
+    v_sum_ee: f64,
+    v_n: u64,
+    origin: Option<(f64, f64, f64)>, // (lat, lon, alt) of the local NED origin
+}
+
+impl TimingEstimator {
+    pub fn new(cfg: TimingConfig) -> Self {
+        let lags = (2.0 * cfg.max_lag_s / LAG_STEP_S).round() as usize + 1;
+        TimingEstimator {
+            cfg,
+            psi: VecDeque::new(),
+            psi_now: 0.0,
+            up_lp: None,
+            epochs: VecDeque::new(),
+            waiting: VecDeque::new(),
+            n: 0,
+            sum_e: vec![0.0; lags],
+            sum_e2: vec![0.0; lags],
+            sum_r: 0.0,
+            sum_r2: 0.0,
+            v_sum_ea: 0.0,
+            v_sum_aa: 0.0,
+            v_sum_ee: 0.0,
+            v_n: 0,
+            origin: None,
+        }
+    }
+
+    pub fn config(&self) -> &TimingConfig {
+        &self.cfg
+    }
+
+    fn lag(&self, k: usize) -> f64 {
+        -self.cfg.max_lag_s + k as f64 * LAG_STEP_S
+    }
+
+    /// One IMU sample on the IMU's own time base (stamps as given, before any latency correction).
+    pub fn push_imu(&mut self, t_s: f64, dt_s: f64, omega_b: &Vector3<f64>, f_b: &Vector3<f64>) {
+        if !self.cfg.imu_latency || dt_s <= 0.0 {
+            return;
+        }
+        let n = f_b.norm();
+        if n > 1.0 {
+            let up = f_b / n;
+            let k = (dt_s / 2.0).min(1.0);
+            let lp = match self.up_lp {
+                Some(u) => (u + k * (up - u)).normalize(),
+                None => up,
+            };
+            self.up_lp = Some(lp);
+        }
+        let Some(up) = self.up_lp else { return };
+        // Rate about "down" = −rate about "up"; clockwise turns positive, like the course.
+        self.psi_now += -omega_b.dot(&up) * dt_s;
+        self.psi.push_back((t_s, self.psi_now));
+        let keep = 4.0 * self.cfg.max_lag_s + 6.0;
+        while self.psi.front().is_some_and(|(t, _)| t_s - t > keep) {
+            self.psi.pop_front();
+        }
+        self.process_waiting(t_s);
+    }
+
+    fn psi_at(&self, t: f64) -> Option<f64> {
+        let i = self.psi.partition_point(|(ti, _)| *ti < t);
+        if i == 0 || i >= self.psi.len() {
+            return None;
+        }
+        let (t0, p0) = self.psi[i - 1];
+        let (t1, p1) = self.psi[i];
+        if t1 - t0 > 0.2 {
+            return None;
+        }
+        Some(p0 + (p1 - p0) * (t - t0) / (t1 - t0))
+    }
+
+    fn process_waiting(&mut self, t_imu: f64) {
+        while let Some(&(ta, tb, r)) = self.waiting.front() {
+            if t_imu < tb + self.cfg.max_lag_s + 0.02 {
+                break;
+            }
+            self.waiting.pop_front();
+            let dt = tb - ta;
+            let mut xs = Vec::with_capacity(self.sum_e.len());
+            for k in 0..self.sum_e.len() {
+                let l = self.lag(k);
+                match (self.psi_at(ta + l), self.psi_at(tb + l)) {
+                    (Some(a), Some(b)) => xs.push((b - a) / dt),
+                    _ => break,
+                }
+            }
+            if xs.len() != self.sum_e.len() {
+                continue;
+            }
+            for (k, x) in xs.iter().enumerate() {
+                let e = r - x;
+                self.sum_e[k] += e;
+                self.sum_e2[k] += e * e;
+            }
+            self.n += 1;
+            self.sum_r += r;
+            self.sum_r2 += r * r;
+        }
+    }
+
+    /// One GNSS fix: stamp (on the GNSS time base), position (lat, lon [rad], height [m]), velocity.
+    /// `vel_offset_s` is the configured velocity time of validity (used when it is not estimated).
+    pub fn push_gnss(
+        &mut self,
+        t_s: f64,
+        pos: Option<(f64, f64, f64)>,
+        v_n: Option<&Vector3<f64>>,
+        vel_offset_s: f64,
+    ) {
+        let Some(v) = v_n else { return };
+        let pos_ned = pos.map(|(lat, lon, alt)| {
+            let o = *self.origin.get_or_insert((lat, lon, alt));
+            let r = 6_371_000.0;
+            Vector3::new((lat - o.0) * r, (lon - o.1) * r * o.0.cos(), -(alt - o.2))
+        });
+        if let Some(last) = self.epochs.back() {
+            if t_s <= last.t_s || t_s - last.t_s > 2.5 {
+                // Out of order or a long gap: start the triple again.
+                self.epochs.clear();
+            }
+        }
+        self.epochs.push_back(Epoch {
+            t_s,
+            pos_ned_m: pos_ned,
+            v_n: *v,
+        });
+        if self.epochs.len() > 3 {
+            self.epochs.pop_front();
+        }
+        if self.epochs.len() < 3 {
+            return;
+        }
+        let (a, m, b) = (self.epochs[0], self.epochs[1], self.epochs[2]);
+        let dt = b.t_s - a.t_s;
+        if dt <= 1e-3 {
+            return;
+        }
+        // Velocity time of validity.
+        if self.cfg.velocity_offset {
+            if let (Some(pa), Some(pb)) = (a.pos_ned_m, b.pos_ned_m) {
+                let d = (pb - pa) / dt;
+                let acc = (b.v_n - a.v_n) / dt;
+                for i in 0..2 {
+                    let e = m.v_n[i] - d[i];
+                    self.v_sum_ea += e * acc[i];
+                    self.v_sum_aa += acc[i] * acc[i];
+                    self.v_sum_ee += e * e;
+                }
+                self.v_n += 1;
+            }
+        }
+        // Course rate for the latency, at the velocity's time of validity: the estimated one (the
+        // latency waits for it: a wrong τ_v would enter the latency in full), or the configured one.
+        let tv = if self.cfg.velocity_offset {
+            self.velocity_offset().map(|e| e.value_s)
+        } else {
+            Some(vel_offset_s)
+        };
+        if let (true, Some(vel_offset_s)) = (self.cfg.imu_latency, tv) {
+            let speed = |v: &Vector3<f64>| v.x.hypot(v.y);
+            if speed(&a.v_n) >= self.cfg.min_speed_mps
+                && speed(&m.v_n) >= self.cfg.min_speed_mps
+                && speed(&b.v_n) >= self.cfg.min_speed_mps
+            {
+                let ca = a.v_n.y.atan2(a.v_n.x);
+                let cb = b.v_n.y.atan2(b.v_n.x);
+                let r = super::rotation::wrap_pi(cb - ca) / dt;
+                self.waiting
+                    .push_back((a.t_s + vel_offset_s, b.t_s + vel_offset_s, r));
+                if self.waiting.len() > 64 {
+                    self.waiting.pop_front();
+                }
+            }
+        }
+    }
+
+    /// The velocity's time of validity relative to its stamp, once determined.
+    pub fn velocity_offset(&self) -> Option<TimeEstimate> {
+        if self.v_n < 20 || self.v_sum_aa <= 0.0 {
+            return None;
+        }
+        let tau = self.v_sum_ea / self.v_sum_aa;
+        let dof = (2 * self.v_n) as f64 - 1.0;
+        let resid = (self.v_sum_ee - tau * tau * self.v_sum_aa).max(0.0) / dof;
+        let sigma = (resid / self.v_sum_aa).sqrt();
+        (sigma <= self.cfg.max_sigma_s && tau.abs() <= 1.0).then_some(TimeEstimate {
+            value_s: tau,
+            sigma_s: sigma,
+            epochs: self.v_n,
+        })
+    }
+
+    /// The IMU's latency (its stamps are late by this much), once determined.
+    pub fn imu_latency(&self) -> Option<TimeEstimate> {
+        if self.n < 30 {
+            return None;
+        }
+        let n = self.n as f64;
+        let turn = self.sum_r2 - self.sum_r * self.sum_r / n;
+        if turn < self.cfg.min_turn_rad2_s2 {
+            return None;
+        }
+        let cost: Vec<f64> = self
+            .sum_e
+            .iter()
+            .zip(&self.sum_e2)
+            .map(|(s, s2)| s2 - s * s / n)
+            .collect();
+        let (k, &c0) = cost.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
+        if k == 0 || k + 1 >= cost.len() {
+            return None; // at the edge of the search: not found
+        }
+        let (cm, cp) = (cost[k - 1], cost[k + 1]);
+        let curv = (cm - 2.0 * c0 + cp) / (LAG_STEP_S * LAG_STEP_S);
+        if curv <= 0.0 {
+            return None;
+        }
+        let off = 0.5 * (cm - cp) / (cm - 2.0 * c0 + cp) * LAG_STEP_S;
+        let lag = self.lag(k) + off;
+        // σ² of the minimum of a least-squares cost: 2·σ²_e / curvature, σ²_e = cost / (n − 2).
+        let s2 = (c0 / (n - 2.0).max(1.0)).max(0.0);
+        let sigma = (2.0 * s2 / curv).sqrt();
+        (sigma <= self.cfg.max_sigma_s).then_some(TimeEstimate {
+            value_s: lag,
+            sigma_s: sigma,
+            epochs: self.n,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A car on a sinuous road: heading ψ(t) = 0.6·sin(0.3 t) + 0.3·sin(0.71 t), speed 10 m/s, GNSS at
+    /// `rate` Hz whose velocity is that of `tau_v` after the stamp, an IMU at 100 Hz stamped `lat` late.
+    fn drive(rate: f64, tau_v: f64, lat: f64) -> TimingEstimator {
+        let mut e = TimingEstimator::new(TimingConfig::default());
+        let psi = |t: f64| 0.6 * (0.3 * t).sin() + 0.3 * (0.71 * t).sin();
+        let rate_of = |t: f64| 0.18 * (0.3 * t).cos() + 0.213 * (0.71 * t).cos();
+        let speed = 10.0;
+        // Position by fine integration.
+        let dt_imu = 0.01;
+        let mut p = Vector3::zeros();
+        let mut t = 0.0;
+        let mut next_gnss = 0.0;
+        let r_e = 6_371_000.0;
+        while t < 300.0 {
+            let v = |t: f64| Vector3::new(speed * psi(t).cos(), speed * psi(t).sin(), 0.0);
+            // The increment over [t, t + dt] (stamped at its end, as the engine's are) arrives `lat`
+            // late.
+            let w = Vector3::new(0.0, 0.0, rate_of(t + 0.5 * dt_imu));
+            e.push_imu(t + dt_imu + lat, dt_imu, &w, &Vector3::new(0.0, 0.0, -9.81));
+            if t >= next_gnss - 1e-9 {
+                let lat_rad = p.x / r_e;
+                let lon_rad = p.y / r_e;
+                e.push_gnss(t, Some((lat_rad, lon_rad, 0.0)), Some(&v(t + tau_v)), 0.0);
+                next_gnss += 1.0 / rate;
+            }
+            p += v(t + 0.5 * dt_imu) * dt_imu;
+            t += dt_imu;
+        }
+        e
+    }
+
+    #[test]
+    fn latency_and_velocity_offset_are_found_at_any_gnss_rate() {
+        // At 1 Hz the central differences span 2 s of a manoeuvre: their second-order error leaves
+        // ~10 ms in τ_v, and the latency inherits it (measured: latency / τ_v errors 4 Hz −0.5 / +0.3
+        // ms, 10 Hz −0.04 / +0.01 ms, 1 Hz −10 / +10 ms).
+        for (rate, tau_v, lat, tol) in [
+            (4.0, -0.125, 0.225, 0.003),
+            (1.0, -0.5, 0.05, 0.015),
+            (10.0, 0.0, -0.1, 0.003),
+        ] {
+            let e = drive(rate, tau_v, lat);
+            let l = e.imu_latency().expect("latency found");
+            let v = e.velocity_offset().expect("velocity offset found");
+            println!("{rate} Hz: latency {l:?} (true {lat}), velocity offset {v:?} (true {tau_v})");
+            assert!((l.value_s - lat).abs() < tol, "{rate} Hz: {l:?} vs {lat}");
+            assert!(
+                (v.value_s - tau_v).abs() < tol,
+                "{rate} Hz: {v:?} vs {tau_v}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_straight_drive_determines_no_latency() {
+        let mut e = TimingEstimator::new(TimingConfig::default());
+        for k in 0..3000 {
+            let t = k as f64 * 0.01;
+            e.push_imu(t, 0.01, &Vector3::zeros(), &Vector3::new(0.0, 0.0, -9.81));
+            if k % 25 == 0 {
+                e.push_gnss(
+                    t,
+                    Some((t * 10.0 / 6.371e6, 0.0, 0.0)),
+                    Some(&Vector3::new(10.0, 0.0, 0.0)),
+                    0.0,
+                );
+            }
+        }
+        assert!(e.imu_latency().is_none());
+        assert!(e.velocity_offset().is_none());
+    }
+}

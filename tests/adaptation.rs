@@ -1,0 +1,239 @@
+//! The mechanisms that keep the filter honest when its IMU model is wrong (src/nav/adapt.rs,
+//! src/nav/timing.rs, the engine's start in motion), each on a simulated flight with a known truth.
+//! Thresholds sit near the measured values (in the comments) so that a regression fails.
+
+use nalgebra::Vector3;
+use navfuse::eval::compare::{Estimate, epoch_error};
+use navfuse::eval::flight::{engine_config_for_sim, run_flight, truth_records};
+use navfuse::nav::align::aligner::AlignConfig;
+use navfuse::nav::engine::{Engine, InitMethod, Mode, YawInit};
+use navfuse::nav::imu_spec::{ImuSpec, ImuSpecConfig, PerAxis};
+use navfuse::nav::rotation::wrap_pi;
+use navfuse::nav::{ImuIncrement, Solution};
+use navfuse::sim::Scenario;
+use navfuse::sim::scenario::simulate;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+/// A MEMS as it flies: turn-on gyro bias σ 0.1 °/s, accel bias σ 20 mg, ARW 0.5 °/√h.
+fn real_mems() -> ImuSpecConfig {
+    ImuSpecConfig {
+        gyro_arw_deg_per_sqrt_h: Some(PerAxis::All(0.5)),
+        gyro_bias_initial_deg_per_h: Some(360.0),
+        gyro_bias_instability_deg_per_h: Some(20.0),
+        gyro_bias_corr_time_s: Some(300.0),
+        accel_vrw_mps_per_sqrt_h: Some(PerAxis::All(0.1)),
+        accel_bias_initial_mg: Some(20.0),
+        accel_bias_instability_mg: Some(0.5),
+        accel_bias_corr_time_s: Some(300.0),
+        ..Default::default()
+    }
+}
+
+/// Epochs with σ_yaw < 2° while the yaw is more than 5° wrong, and the yaw error at the end [deg].
+fn heading_honesty(sols: &[Solution], truth: &navfuse::eval::compare::Truth) -> (usize, f64) {
+    let mut wrong = 0;
+    let mut last = f64::NAN;
+    for s in sols.iter().filter(|s| s.mode != Mode::Align) {
+        let Some(tr) = truth.at(s.t_s, 1.0) else {
+            continue;
+        };
+        let e = epoch_error(&Estimate::from(s), &tr);
+        let Some(eu) = e.euler else { continue };
+        let yaw_err = wrap_pi(eu.z).abs().to_degrees();
+        if s.std_euler_rad.z.to_degrees() < 2.0 && yaw_err > 5.0 {
+            wrong += 1;
+        }
+        last = yaw_err;
+    }
+    (wrong, last)
+}
+
+#[test]
+fn an_overconfident_spec_on_a_real_mems_recovers_without_resets_or_false_confidence() {
+    // GIVEN a MEMS with a 0.1 °/s turn-on gyro bias and a filter told it is tactical grade (1 °/h),
+    // started with the heading unknown,
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.imu = Some(real_mems());
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let mut worst_wrong = 0;
+    let mut worst_resets = 0;
+    let mut worst_end: f64 = 0.0;
+    for seed in 1..=4 {
+        let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
+        let mut cfg = engine_config_for_sim(
+            &traj,
+            &ImuSpec::tactical_grade(),
+            &sc.gnss,
+            sc.still_s,
+            5.0,
+            seed,
+        );
+        cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
+        let mut sols = Vec::new();
+        let sum = run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
+        let (wrong, end) = heading_honesty(&sols, &truth);
+        println!(
+            "seed {seed}: {wrong} confidently wrong epochs, yaw error at the end {end:.2}°, resets {}, divergences {}, fadings {} (largest {:.1})",
+            sum.engine.resets, sum.engine.divergences, sum.engine.fadings, sum.engine.max_fading
+        );
+        worst_wrong = worst_wrong.max(wrong);
+        worst_resets = worst_resets.max(sum.engine.resets);
+        worst_end = worst_end.max(end);
+    }
+    // THEN no reset, no epoch with σ_yaw < 2° and a yaw error > 5°, and the heading right at the end.
+    assert_eq!(worst_resets, 0);
+    assert_eq!(worst_wrong, 0);
+    assert!(worst_end < 1.0, "{worst_end}°");
+}
+
+#[test]
+fn vibration_raises_the_process_noise_to_what_the_imu_shows() {
+    // GIVEN a flight whose IMU carries vibration (2 °/s and 1 m/s² rms per sample, white at 100 Hz) that
+    // the spec (mid-grade, 0.15 °/√h) knows nothing of,
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let (mut imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 3);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let (sg, sa) = (2f64.to_radians(), 1.0);
+    let ng = Normal::new(0.0, sg).unwrap();
+    let na = Normal::new(0.0, sa).unwrap();
+    for i in imu.iter_mut() {
+        let w = Vector3::from_fn(|_, _| ng.sample(&mut rng));
+        let f = Vector3::from_fn(|_, _| na.sample(&mut rng));
+        i.dtheta_b += w * i.dt_s;
+        i.dvel_b += f * i.dt_s;
+    }
+    let cfg = engine_config_for_sim(
+        &traj,
+        &ImuSpec::mems_mid_grade(),
+        &sc.gnss,
+        sc.still_s,
+        5.0,
+        3,
+    );
+    let mut e = Engine::new(cfg);
+    let mut gi = gnss.iter().peekable();
+    let mut sols = Vec::new();
+    for inc in &imu {
+        while let Some(f) = gi.next_if(|f| f.t_s <= inc.t_s) {
+            e.push_gnss(f);
+        }
+        if let Some(s) = e.push_imu(inc) {
+            sols.push(s);
+        }
+    }
+    // THEN the filter's white noise is the vibration's (density² = σ²·dt), not the spec's,
+    let m = e.process_model();
+    let want_g = sg * sg * 0.01;
+    let want_a = sa * sa * 0.01;
+    let spec = navfuse::nav::eskf::ProcessModel::from_spec(&ImuSpec::mems_mid_grade());
+    println!(
+        "gyro q {:?} (vibration {want_g:.3e}, spec {:.3e}); accel q {:?} (vibration {want_a:.3e})",
+        m.q_gyro, spec.q_gyro.x, m.q_accel
+    );
+    // (the largest 1 s block of the last 10 s: measured 1.17–1.55× the injected density², on the
+    // safe side by design)
+    for i in 0..3 {
+        assert!(m.q_gyro[i] > 0.95 * want_g && m.q_gyro[i] < 1.7 * want_g);
+        assert!(m.q_accel[i] > 0.95 * want_a && m.q_accel[i] < 1.7 * want_a);
+    }
+    // AND the solution stays consistent: no reset, GNSS accepted.
+    let st = e.stats();
+    assert_eq!(st.resets, 0);
+    assert!(st.pos_rejected * 100 <= st.pos_accepted, "{st:?}");
+}
+
+#[test]
+fn one_hz_gnss_aligns_an_unknown_heading() {
+    // GIVEN GNSS at exactly 1 Hz (1.0 s intervals, the old bank's "gap"), the heading unknown,
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.gnss.rate_hz = 1.0;
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 5);
+    let mut cfg = engine_config_for_sim(
+        &traj,
+        &ImuSpec::mems_mid_grade(),
+        &sc.gnss,
+        sc.still_s,
+        5.0,
+        5,
+    );
+    cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
+    let mut sols = Vec::new();
+    run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
+    // THEN it hands over to nav after the first turn and is right and honest from then on.
+    let t_nav = sols
+        .iter()
+        .find(|s| s.mode == Mode::Nav)
+        .map(|s| s.t_s - traj.truth[0].t_s)
+        .expect("reaches nav");
+    let (wrong, end) = heading_honesty(&sols, &truth);
+    println!(
+        "1 Hz: nav at {t_nav:.1} s, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°"
+    );
+    // (measured: 152 s, after the second turn; 10 Hz hands over after the first)
+    assert!(t_nav < 160.0, "{t_nav}");
+    assert_eq!(wrong, 0);
+    assert!(end < 1.0);
+}
+
+#[test]
+fn starting_in_motion_before_a_turn_takes_the_tilt_from_the_alignment() {
+    // GIVEN the node coming up at 60 s in flight (30 m/s, a 90° turn at 74.6 s) with the rotors
+    // shaking the IMU (1 m/s² and 0.5 °/s rms per sample): it never looks still,
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 6);
+    let t_start = traj.truth[0].t_s + 60.0;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let ng = Normal::new(0.0, 0.5f64.to_radians()).unwrap();
+    let na = Normal::new(0.0, 1.0).unwrap();
+    let imu: Vec<ImuIncrement> = imu
+        .into_iter()
+        .filter(|i| i.t_s > t_start)
+        .map(|mut i| {
+            i.dtheta_b += Vector3::from_fn(|_, _| ng.sample(&mut rng)) * i.dt_s;
+            i.dvel_b += Vector3::from_fn(|_, _| na.sample(&mut rng)) * i.dt_s;
+            i
+        })
+        .collect();
+    let gnss: Vec<_> = gnss.into_iter().filter(|g| g.t_s > t_start).collect();
+    let mut cfg = engine_config_for_sim(
+        &traj,
+        &ImuSpec::mems_mid_grade(),
+        &sc.gnss,
+        sc.still_s,
+        5.0,
+        6,
+    );
+    cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
+    let mut sols = Vec::new();
+    let sum = run_flight(&cfg, t_start, &imu, &gnss, |s| sols.push(*s));
+    // THEN it starts in motion once (after motion_start_after_s = 20 s), aligns, and is right.
+    assert_eq!(sum.engine.motion_starts, 1, "{:?}", sum.engine);
+    let t_nav = sols
+        .iter()
+        .find(|s| s.mode == Mode::Nav)
+        .map(|s| s.t_s - t_start)
+        .expect("reaches nav");
+    let (wrong, end) = heading_honesty(&sols, &truth);
+    let last = sols.last().unwrap();
+    let tr = truth.at(last.t_s, 1.0).unwrap();
+    let e = epoch_error(&Estimate::from(last), &tr);
+    let tilt = e.euler.unwrap();
+    println!(
+        "in motion: nav {t_nav:.1} s after power-up, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°, roll/pitch error {:.3}/{:.3}°",
+        tilt.x.to_degrees(),
+        tilt.y.to_degrees()
+    );
+    // (measured: started at 20 s, mid-turn; nav 136.7 s after power-up, after the third turn — the
+    // bank needs more turning when its AHRS starts from the motion-averaged tilt)
+    assert!(t_nav < 150.0, "{t_nav}");
+    assert_eq!(wrong, 0);
+    assert!(end < 1.0);
+    assert!(tilt.x.abs().to_degrees() < 0.5 && tilt.y.abs().to_degrees() < 0.5);
+}
