@@ -97,6 +97,8 @@ pub struct TimingEstimator {
     v_sum_ee: f64,
     v_n: u64,
     origin: Option<(f64, f64, f64)>, // (lat, lon, alt) of the local NED origin
+    /// The latency estimate, recomputed when an epoch enters (not at every IMU sample).
+    latency: Option<TimeEstimate>,
 }
 
 impl TimingEstimator {
@@ -119,6 +121,7 @@ impl TimingEstimator {
             v_sum_ee: 0.0,
             v_n: 0,
             origin: None,
+            latency: None,
         }
     }
 
@@ -195,6 +198,7 @@ impl TimingEstimator {
             self.n += 1;
             self.sum_r += r;
             self.sum_r2 += r * r;
+            self.latency = self.compute_latency();
         }
     }
 
@@ -292,6 +296,10 @@ impl TimingEstimator {
 
     /// The IMU's latency (its stamps are late by this much), once determined.
     pub fn imu_latency(&self) -> Option<TimeEstimate> {
+        self.latency
+    }
+
+    fn compute_latency(&self) -> Option<TimeEstimate> {
         if self.n < 30 {
             return None;
         }

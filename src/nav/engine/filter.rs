@@ -1,0 +1,95 @@
+//! The error-state filter with 15 or 21 states behind one type.
+
+use super::super::earth::Geodetic;
+use super::super::eskf::{Eskf, ProcessModel, SensorErrors, StateStd, UpdateReport, idx};
+use super::super::mech::{ImuIncrement, NavState};
+use nalgebra::Vector3;
+
+/// The filter with either 15 or 21 states.
+#[derive(Debug, Clone)]
+pub enum Filter {
+    S15(Box<Eskf<{ idx::N15 }>>),
+    S21(Box<Eskf<{ idx::N21 }>>),
+}
+
+/// Calls the same method on whichever filter size is in use.
+macro_rules! with_filter {
+    ($f:expr, $k:ident => $body:expr) => {
+        match $f {
+            Filter::S15($k) => $body,
+            Filter::S21($k) => $body,
+        }
+    };
+}
+
+impl Filter {
+    pub fn nav(&self) -> &NavState {
+        with_filter!(self, f => &f.nav)
+    }
+    pub fn sensor(&self) -> &SensorErrors {
+        with_filter!(self, f => &f.err)
+    }
+    pub fn std(&self) -> &StateStd {
+        with_filter!(self, f => f.std())
+    }
+    pub fn omega_ib_b(&self) -> Vector3<f64> {
+        with_filter!(self, f => f.omega_ib_b())
+    }
+    pub fn predict(&mut self, inc: &ImuIncrement) {
+        with_filter!(self, f => f.predict(inc))
+    }
+    pub fn update_position(
+        &mut self,
+        p: &Geodetic,
+        std: &Vector3<f64>,
+        lever: &Vector3<f64>,
+    ) -> UpdateReport {
+        with_filter!(self, f => f.update_position(p, std, lever))
+    }
+    pub fn update_velocity(
+        &mut self,
+        v: &Vector3<f64>,
+        std: &Vector3<f64>,
+        lever: &Vector3<f64>,
+    ) -> UpdateReport {
+        with_filter!(self, f => f.update_velocity(v, std, lever))
+    }
+    pub fn update_zero_velocity(&mut self, std: f64) -> UpdateReport {
+        with_filter!(self, f => f.update_zero_velocity(std))
+    }
+    pub fn set_gate_probability(&mut self, p: f64) {
+        with_filter!(self, f => f.set_gate_probability(p))
+    }
+    pub fn gate_threshold(&self, dof: usize) -> f64 {
+        with_filter!(self, f => f.gate().threshold(dof))
+    }
+    pub fn set_model(&mut self, m: ProcessModel) {
+        with_filter!(self, f => f.model = m)
+    }
+    pub fn inflate_covariance(&mut self, s: f64) {
+        with_filter!(self, f => f.inflate_covariance(s))
+    }
+    pub fn gnss_hph_trace(&mut self, lever: &Vector3<f64>, velocity: bool) -> f64 {
+        with_filter!(self, f => f.gnss_hph_trace(lever, velocity))
+    }
+    pub fn add_block_variance(&mut self, base: usize, var: f64) {
+        with_filter!(self, f => f.add_block_variance(base, var))
+    }
+    /// Variance of the heading error (the down component of φ) [rad²].
+    pub fn heading_variance(&self) -> f64 {
+        with_filter!(self, f => f.p[(idx::ATT + 2, idx::ATT + 2)])
+    }
+
+    pub fn reset_heading(&mut self, yaw_rad: f64, var: f64) {
+        with_filter!(self, f => f.reset_heading(yaw_rad, var))
+    }
+    pub fn reset_pos_vel(
+        &mut self,
+        pos: &Geodetic,
+        std_pos: &Vector3<f64>,
+        v_n: Option<(&Vector3<f64>, &Vector3<f64>)>,
+        lever: &Vector3<f64>,
+    ) {
+        with_filter!(self, f => f.reset_position_velocity(pos, std_pos, v_n, lever))
+    }
+}
