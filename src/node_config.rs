@@ -341,8 +341,9 @@ impl LoadedNode {
             .node
             .ports
             .iter()
-            .map(|p| format!("{}={}:{}@{}", p.name, p.kind, p.protocol, p.path))
+            .map(|p| format!("{}={}:{}", p.name, p.kind, p.protocol))
             .collect();
+        // No device paths or file names: the status queryable answers anyone allowed on the network.
         format!(
             "ports [{}]; horizon {} s; navigation {}; zenoh {}",
             ports.join(", "),
@@ -350,12 +351,12 @@ impl LoadedNode {
             if self.node.node.navigation.is_empty() {
                 "defaults"
             } else {
-                &self.node.node.navigation
+                "from file"
             },
             if self.node.zenoh.config.is_empty() {
                 self.node.zenoh.mode.as_str()
             } else {
-                &self.node.zenoh.config
+                "from file"
             }
         )
     }

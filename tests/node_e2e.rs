@@ -476,3 +476,156 @@ fn the_python_subscriber_decodes_the_live_poses() {
         r.poses.len()
     );
 }
+
+#[test]
+fn a_node_started_before_its_zenoh_peer_records_and_publishes_once_it_appears() {
+    // GIVEN a node in client mode whose router (here a listening peer) is not up at start,
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 10.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let mut ports = [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ];
+    let zport = free_port();
+    let cfg = node_config(dir, zport);
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        &format!("scouting = false\nlisten = [\"tcp/127.0.0.1:{zport}\"]"),
+        &format!("mode = \"client\"\nscouting = false\nconnect = [\"tcp/127.0.0.1:{zport}\"]"),
+    );
+    assert!(text.contains("mode = \"client\""));
+    std::fs::write(&cfg, text).unwrap();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .arg("run")
+        .arg("--config")
+        .arg(&cfg)
+        .current_dir(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let mut sub: Option<(Arc<Mutex<Received>>, tokio::runtime::Runtime)> = None;
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        ports[*p].write_all(b).unwrap();
+        // WHEN the peer appears 4 s later,
+        if *t > 4.0 && sub.is_none() {
+            sub = Some(listen_and_subscribe(zport));
+        }
+    }
+    std::thread::sleep(Duration::from_millis(3000));
+    stop(child);
+    std::thread::sleep(Duration::from_millis(300));
+    // THEN the node was running all along (the old node exited before recording anything): the
+    // recording holds the whole flight, and the poses reach the peer once the session opens.
+    let want = replay(dir);
+    let (got, _rt) = sub.unwrap();
+    let r = got.lock().unwrap();
+    println!(
+        "{} poses in the recording's replay, {} received after the peer appeared",
+        want.len(),
+        r.poses.len()
+    );
+    // (measured: 514 poses in the replay, 404 received)
+    assert!(want.len() > 450, "{}", want.len());
+    assert!(r.poses.len() > 300, "publishing resumed: {}", r.poses.len());
+    assert!(r.poses.len() < want.len(), "the first poses went nowhere");
+    for (seq, b) in &r.poses {
+        assert_eq!(Some(b), want.get(seq), "pose {seq}");
+    }
+}
+
+/// A peer that listens on `port` (as a router would) and subscribes to the node.
+fn listen_and_subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let got = Arc::new(Mutex::new(Received {
+        poses: BTreeMap::new(),
+        health: Vec::new(),
+    }));
+    let g = got.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    rt.spawn(async move {
+        let z = navfuse::node_config::ZenohSection {
+            config: String::new(),
+            mode: "peer".into(),
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            connect: vec![],
+            scouting: false,
+        };
+        let session = navfuse::io::zenoh_io::open(&z, Path::new("."))
+            .await
+            .unwrap();
+        let sub = session
+            .declare_subscriber("navfuse/e2e/pose")
+            .await
+            .unwrap();
+        ready_tx.send(()).unwrap();
+        while let Ok(s) = sub.recv_async().await {
+            let b = s.payload().to_bytes().to_vec();
+            if let Ok(p) = proto::Pose::decode(&b) {
+                g.lock().unwrap().poses.insert(p.seq, b);
+            }
+        }
+    });
+    ready_rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("peer up");
+    (got, rt)
+}
+
+#[test]
+fn a_panicking_task_stops_the_node_non_zero_with_the_recording_flushed() {
+    // GIVEN a node whose fuser panics after 300 messages (fault injection),
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 8.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let mut ports = [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ];
+    let zport = free_port();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .arg("run")
+        .arg("--config")
+        .arg(node_config(dir, zport))
+        .current_dir(dir)
+        .env("NAVFUSE_INJECT_PANIC_AFTER_MSGS", "300")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        // Once the node is gone nobody reads the ports (a write would block on a full buffer).
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        let _ = ports[*p].write_all(b);
+    }
+    // THEN the process exits by itself, non-zero (so systemd's Restart=on-failure fires) — the old
+    // node stayed alive answering status with stale data —
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the node did not exit after the panic"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    println!("exit status after the injected panic: {status:?}");
+    assert!(!status.success());
+    // AND the recording was flushed: it replays without a torn tail (replay() checks).
+    let poses = replay(dir);
+    println!("{} poses replay from the recording", poses.len());
+}

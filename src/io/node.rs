@@ -1,11 +1,16 @@
 //! The live node: serial tasks → fuser task → Zenoh publisher task, and the recorder, joined by
 //! bounded channels; clean shutdown on Ctrl-C/SIGTERM (tasks stop, the recorder flushes, the last pose
-//! goes out as `degraded`, exit code 0).
+//! goes out as `degraded`, exit code 0). SIGHUP starts a new recording part.
 //!
 //! Channels: the ports → fuser channel blocks when full (the kernel buffers the serial bytes meanwhile;
-//! nothing is lost); fuser → recorder blocks too (the flight log loses nothing); fuser → publisher
-//! drops poses when the publisher falls behind (a gimbal wants the newest pose, not a queue) and
-//! counts them.
+//! nothing is lost); fuser → recorder never blocks (navigation never waits for a slow or full disk:
+//! records that do not fit are dropped, counted and reported in health as the port "recording");
+//! fuser → publisher drops poses when the publisher falls behind (a gimbal wants the newest pose, not a
+//! queue) and counts them. The Zenoh session is opened by the publisher task and retried until it
+//! opens (a router that is down at start-up): navigation and recording run meanwhile.
+//!
+//! A panic in any task cancels the node: the tasks stop, the recording is flushed, and `run` returns an
+//! error, so the process exits non-zero and the supervisor (systemd `Restart=on-failure`) restarts it.
 
 use super::clock::{HostClock, utc_now_rfc3339};
 use super::recorder::Recorder;
@@ -173,52 +178,132 @@ pub struct RunOptions {
     pub record_dir: Option<String>,
 }
 
+/// What the fuser sends the recorder.
+enum RecMsg {
+    Record(Record),
+    /// SIGHUP: start a new part.
+    Rotate,
+}
+
+/// The recorder's state, for health.
+#[derive(Default)]
+struct RecState {
+    /// Records dropped because the recorder fell behind (slow disk) or stopped (full disk).
+    dropped: std::sync::atomic::AtomicU64,
+    /// The recorder stopped on a write error.
+    failed: std::sync::atomic::AtomicBool,
+}
+
+static PANICKED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Makes any panic cancel the node (after the default report), and remembers it.
+fn cancel_on_panic(cancel: CancellationToken) {
+    let prev = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        PANICKED.store(true, std::sync::atomic::Ordering::SeqCst);
+        prev(info);
+        cancel.cancel();
+    }));
+}
+
 /// Runs the node until Ctrl-C or SIGTERM.
 pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
     let clock = HostClock::new();
     let fcfg = cfg.fuser_config()?;
     let name = cfg.node.node.name.clone();
-    let session = super::zenoh_io::open(&cfg.node.zenoh, &cfg.base_dir).await?;
-    let pose_pub = session
-        .declare_publisher(keys::pose(&name))
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .priority(zenoh::qos::Priority::RealTime)
-        .express(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
-    let heading_pub = session
-        .declare_publisher(keys::heading(&name))
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .priority(zenoh::qos::Priority::RealTime)
-        .express(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
-    let health_pub = session
-        .declare_publisher(keys::health(&name))
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
-    let queryable = session
-        .declare_queryable(keys::status(&name))
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
 
     let cancel = CancellationToken::new();
+    cancel_on_panic(cancel.clone());
     let tracker = TaskTracker::new();
     let (tx, mut rx) = mpsc::channel::<NodeMsg>(1024);
     let (out_tx, mut out_rx) = mpsc::channel::<proto::Pose>(64);
     let (health_tx, mut health_rx) = mpsc::channel::<proto::Health>(8);
 
+    // Recorder.
+    let record_dir = opts
+        .record_dir
+        .clone()
+        .unwrap_or_else(|| cfg.node.record.dir.clone());
+    let rec_state = Arc::new(RecState::default());
+    let (rec_tx, rec_task) = if record_dir.is_empty() {
+        (None, None)
+    } else {
+        let stem = format!(
+            "{name}-{}",
+            utc_now_rfc3339()
+                .replace([':', '-'], "")
+                .trim_end_matches('Z')
+        );
+        let dir = PathBuf::from(&record_dir);
+        let mut rec = Recorder::create(
+            &dir,
+            &stem,
+            recording_header(&cfg),
+            (cfg.node.record.rotate_mb * 1e6) as u64,
+        )?;
+        tracing::info!("recording to {}", rec.files[0].display());
+        let (rtx, mut rrx) = mpsc::channel::<RecMsg>(8192);
+        let state = rec_state.clone();
+        let handle = tokio::task::spawn_blocking(move || -> Vec<PathBuf> {
+            let mut last_sync = std::time::Instant::now();
+            let mut step = |rec: &mut Recorder, m: RecMsg| -> std::io::Result<()> {
+                match m {
+                    RecMsg::Record(r) => rec.write(&r)?,
+                    RecMsg::Rotate => {
+                        rec.rotate()?;
+                        tracing::info!(
+                            "SIGHUP: recording to {}",
+                            rec.files
+                                .last()
+                                .map(|p| p.display().to_string())
+                                .unwrap_or_default()
+                        );
+                    }
+                }
+                if last_sync.elapsed() >= Duration::from_secs(1) {
+                    rec.sync()?;
+                    last_sync = std::time::Instant::now();
+                }
+                Ok(())
+            };
+            while let Some(m) = rrx.blocking_recv() {
+                if let Err(e) = step(&mut rec, m) {
+                    // A full or failing disk: stop recording (once, loudly); navigation goes on.
+                    tracing::error!("recording stopped: {e}");
+                    state
+                        .failed
+                        .store(true, std::sync::atomic::Ordering::SeqCst);
+                    break;
+                }
+            }
+            drop(rrx);
+            if let Err(e) = rec.sync() {
+                tracing::error!("recording: final sync: {e}");
+            }
+            rec.files
+        });
+        (Some(rtx), Some(handle))
+    };
+
     // Signals.
     {
         let cancel = cancel.clone();
+        let rec_tx = rec_tx.clone();
         tracker.spawn(async move {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("SIGTERM handler");
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
-                _ = cancel.cancelled() => {}
+            use tokio::signal::unix::{SignalKind, signal};
+            let mut term = signal(SignalKind::terminate()).expect("SIGTERM handler");
+            let mut hup = signal(SignalKind::hangup()).expect("SIGHUP handler");
+            loop {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => break,
+                    _ = term.recv() => break,
+                    _ = hup.recv() => {
+                        if let Some(r) = &rec_tx {
+                            let _ = r.try_send(RecMsg::Rotate);
+                        }
+                    }
+                    _ = cancel.cancelled() => break,
+                }
             }
             tracing::info!("shutting down");
             cancel.cancel();
@@ -254,58 +339,33 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
         });
     }
     drop(tx);
-    // Recorder.
-    let record_dir = opts
-        .record_dir
-        .clone()
-        .unwrap_or_else(|| cfg.node.record.dir.clone());
-    let (rec_tx, rec_task) = if record_dir.is_empty() {
-        (None, None)
-    } else {
-        let stem = format!(
-            "{name}-{}",
-            utc_now_rfc3339()
-                .replace([':', '-'], "")
-                .trim_end_matches('Z')
-        );
-        let dir = PathBuf::from(&record_dir);
-        let mut rec = Recorder::create(
-            &dir,
-            &stem,
-            recording_header(&cfg),
-            (cfg.node.record.rotate_mb * 1e6) as u64,
-        )?;
-        tracing::info!("recording to {}", rec.files[0].display());
-        let (rtx, mut rrx) = mpsc::channel::<Record>(8192);
-        let handle = tokio::task::spawn_blocking(move || -> std::io::Result<Vec<PathBuf>> {
-            let mut last_sync = std::time::Instant::now();
-            while let Some(r) = rrx.blocking_recv() {
-                rec.write(&r)?;
-                if last_sync.elapsed() >= Duration::from_secs(1) {
-                    rec.sync()?;
-                    last_sync = std::time::Instant::now();
-                }
-            }
-            rec.sync()?;
-            Ok(rec.files)
-        });
-        (Some(rtx), Some(handle))
-    };
     // Fuser.
     let shared = Arc::new(Mutex::new(Shared {
         last_pose: None,
         mode: proto::Mode::Align,
     }));
     let fuser_shared = shared.clone();
+    let fuser_rec = rec_state.clone();
     let fuser_task = tokio::task::spawn_blocking(move || {
         let mut fuser = Fuser::new(fcfg);
         let mut out = Vec::new();
         let mut lat = Latency::default();
         let mut dropped: u64 = 0;
+        // Fault injection for the test suite: a panic in the fuser after this many messages.
+        let panic_after: Option<u64> = std::env::var("NAVFUSE_INJECT_PANIC_AFTER_MSGS")
+            .ok()
+            .and_then(|v| v.parse().ok());
+        let mut n_msgs: u64 = 0;
         while let Some(msg) = rx.blocking_recv() {
+            n_msgs += 1;
+            if panic_after.is_some_and(|n| n_msgs > n) {
+                panic!("injected fault: the fuser panics after {n_msgs} messages");
+            }
             if let Some(r) = &rec_tx {
-                if r.blocking_send(msg.to_record()).is_err() {
-                    tracing::error!("the recorder stopped");
+                if r.try_send(RecMsg::Record(msg.to_record())).is_err() {
+                    fuser_rec
+                        .dropped
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 }
             }
             fuser.push(msg.as_input(), &mut out);
@@ -326,6 +386,9 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
                     }
                     Output::Heading(_) => {}
                     Output::Health(mut h) => {
+                        if rec_tx.is_some() {
+                            h.ports.push(recording_health(&fuser_rec));
+                        }
                         let (p50, p99, max) = lat.take();
                         h.latency_p50_us = p50;
                         h.latency_p99_us = p99;
@@ -344,68 +407,160 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
             let _ = out_tx.blocking_send(p);
         }
     });
-    // Publisher.
+    // Publisher (opens the Zenoh session, retried) and the status queryable.
+    let started = std::time::Instant::now();
+    let summary = cfg.summary();
+    let zcfg = cfg.node.zenoh.clone();
+    let base_dir = cfg.base_dir.clone();
+    let pub_cancel = cancel.clone();
     let publisher = tokio::spawn(async move {
-        loop {
-            tokio::select! {
-                p = out_rx.recv() => {
-                    let Some(p) = p else { break };
-                    let _ = pose_pub.put(p.encode()).await;
-                    let _ = heading_pub.put(crate::fuse::fuser::heading_of(&p).encode()).await;
-                }
-                h = health_rx.recv() => {
-                    if let Some(h) = h {
-                        let _ = health_pub.put(h.encode()).await;
+        let session = loop {
+            match super::zenoh_io::open(&zcfg, &base_dir).await {
+                Ok(s) => break s,
+                Err(e) => {
+                    tracing::warn!("{e}; retrying in 2 s (navigation and recording go on)");
+                    // Poses and health meanwhile are dropped: only the newest matter.
+                    let wait = tokio::time::sleep(Duration::from_secs(2));
+                    tokio::pin!(wait);
+                    loop {
+                        tokio::select! {
+                            _ = pub_cancel.cancelled() => return,
+                            _ = &mut wait => break,
+                            p = out_rx.recv() => if p.is_none() { return },
+                            _ = health_rx.recv() => {}
+                        }
                     }
                 }
             }
+        };
+        if let Err(e) = publish(
+            &session,
+            &name,
+            started,
+            summary,
+            shared,
+            &pub_cancel,
+            &mut out_rx,
+            &mut health_rx,
+        )
+        .await
+        {
+            tracing::error!("{e}");
         }
-    });
-    // Status queryable.
-    let started = std::time::Instant::now();
-    let summary = cfg.summary();
-    let status_name = name.clone();
-    let status_cancel = cancel.clone();
-    tracker.spawn(async move {
-        loop {
-            let q = tokio::select! {
-                _ = status_cancel.cancelled() => return,
-                q = queryable.recv_async() => q,
-            };
-            let Ok(q) = q else { return };
-            let (last_pose, mode) = match shared.lock() {
-                Ok(s) => (s.last_pose, s.mode),
-                Err(_) => (None, proto::Mode::Degraded),
-            };
-            let st = proto::Status {
-                schema: proto::SCHEMA_VERSION,
-                node: status_name.clone(),
-                version: env!("CARGO_PKG_VERSION").into(),
-                config: summary.clone(),
-                uptime_s: started.elapsed().as_secs_f64(),
-                mode,
-                last_pose,
-            };
-            let _ = q.reply(q.key_expr().clone(), st.encode()).await;
+        if let Err(e) = session.close().await {
+            tracing::warn!("zenoh close: {e}");
         }
     });
     tracker.close();
     tracker.wait().await;
-    fuser_task
-        .await
-        .map_err(|e| anyhow::anyhow!("fuser task: {e}"))?;
+    let fuser_result = fuser_task.await;
     let _ = publisher.await;
     if let Some(h) = rec_task {
-        let files = h
-            .await
-            .map_err(|e| anyhow::anyhow!("recorder task: {e}"))??;
-        for f in files {
-            tracing::info!("recorded {}", f.display());
+        match h.await {
+            Ok(files) => {
+                for f in files {
+                    tracing::info!("recorded {}", f.display());
+                }
+            }
+            Err(e) => tracing::error!("recorder task: {e}"),
         }
     }
-    session
-        .close()
+    fuser_result.map_err(|e| anyhow::anyhow!("fuser task: {e}"))?;
+    if PANICKED.load(std::sync::atomic::Ordering::SeqCst) {
+        anyhow::bail!(
+            "a task panicked: the node stopped (recording flushed) so that it is restarted"
+        );
+    }
+    Ok(())
+}
+
+/// The recorder as a pseudo-port of the health message: `connected` while it writes, `rejected` the
+/// records it dropped (a slow or full disk), `parse_errors` 1 once it stopped on a write error.
+fn recording_health(st: &RecState) -> proto::PortHealth {
+    let failed = st.failed.load(std::sync::atomic::Ordering::SeqCst);
+    proto::PortHealth {
+        name: "recording".into(),
+        kind: "recorder".into(),
+        connected: !failed,
+        lost_count: failed as u32,
+        rate_hz: 0.0,
+        last_seen_age_s: -1.0,
+        bytes: 0,
+        frames: 0,
+        parse_errors: failed as u64,
+        skipped_bytes: 0,
+        rejected: st.dropped.load(std::sync::atomic::Ordering::Relaxed),
+    }
+}
+
+/// Declares the publishers and the status queryable on an open session and forwards poses and health
+/// until the channels close or the node is cancelled.
+#[allow(clippy::too_many_arguments)]
+async fn publish(
+    session: &zenoh::Session,
+    name: &str,
+    started: std::time::Instant,
+    summary: String,
+    shared: Arc<Mutex<Shared>>,
+    cancel: &CancellationToken,
+    out_rx: &mut mpsc::Receiver<proto::Pose>,
+    health_rx: &mut mpsc::Receiver<proto::Health>,
+) -> anyhow::Result<()> {
+    let zerr = |what: &'static str| move |e: zenoh::Error| anyhow::anyhow!("zenoh {what}: {e}");
+    let pose_pub = session
+        .declare_publisher(keys::pose(name))
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
         .await
-        .map_err(|e| anyhow::anyhow!("zenoh close: {e}"))?;
+        .map_err(zerr("publisher"))?;
+    let heading_pub = session
+        .declare_publisher(keys::heading(name))
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(zerr("publisher"))?;
+    let health_pub = session
+        .declare_publisher(keys::health(name))
+        .await
+        .map_err(zerr("publisher"))?;
+    let queryable = session
+        .declare_queryable(keys::status(name))
+        .await
+        .map_err(zerr("queryable"))?;
+    tracing::info!("publishing on navfuse/{name}/*");
+    loop {
+        tokio::select! {
+            p = out_rx.recv() => {
+                let Some(p) = p else { break };
+                let _ = pose_pub.put(p.encode()).await;
+                let _ = heading_pub.put(crate::fuse::fuser::heading_of(&p).encode()).await;
+            }
+            h = health_rx.recv() => {
+                if let Some(h) = h {
+                    let _ = health_pub.put(h.encode()).await;
+                }
+            }
+            q = queryable.recv_async() => {
+                let Ok(q) = q else { break };
+                let (last_pose, mode) = match shared.lock() {
+                    Ok(s) => (s.last_pose, s.mode),
+                    Err(_) => (None, proto::Mode::Degraded),
+                };
+                let st = proto::Status {
+                    schema: proto::SCHEMA_VERSION,
+                    node: name.to_string(),
+                    version: env!("CARGO_PKG_VERSION").into(),
+                    config: summary.clone(),
+                    uptime_s: started.elapsed().as_secs_f64(),
+                    mode,
+                    last_pose,
+                };
+                let _ = q.reply(q.key_expr().clone(), st.encode()).await;
+            }
+            _ = cancel.cancelled(), if out_rx.is_closed() => break,
+        }
+    }
     Ok(())
 }

@@ -67,13 +67,19 @@ impl Recorder {
         self.file.write_all(&self.buf)?;
         self.written += self.buf.len() as u64;
         if self.written >= self.rotate_bytes {
-            self.sync()?;
-            let part = self.files.len() as u32;
-            let (f, p) = Self::open_part(&self.dir, &self.stem, &self.header, part)?;
-            self.file = f;
-            self.files.push(p);
-            self.written = 0;
+            self.rotate()?;
         }
+        Ok(())
+    }
+
+    /// Closes the current part (synced) and starts the next (size limit, or SIGHUP).
+    pub fn rotate(&mut self) -> std::io::Result<()> {
+        self.sync()?;
+        let part = self.files.len() as u32;
+        let (f, p) = Self::open_part(&self.dir, &self.stem, &self.header, part)?;
+        self.file = f;
+        self.files.push(p);
+        self.written = 0;
         Ok(())
     }
 

@@ -25,7 +25,8 @@ pub fn zenoh_config(z: &ZenohSection, base: &Path) -> Result<zenoh::Config, Zeno
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
     c.insert_json5("mode", &format!("\"{}\"", z.mode))
         .map_err(zerr)?;
-    if !z.listen.is_empty() {
+    // A client does not listen (it connects to a router or peer); only peers take `listen`.
+    if !z.listen.is_empty() && z.mode != "client" {
         c.insert_json5("listen/endpoints", &list(&z.listen))
             .map_err(zerr)?;
     }
