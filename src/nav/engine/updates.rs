@@ -2,13 +2,14 @@
 //! ones refused), the hand-over from alignment, the adaptive fading and measurement-noise scaling, and
 //! divergence (agreeing rejected fixes) told from outliers. Innovations NED.
 
+use super::super::adapt::Adapter;
 use super::super::adapt::{GnssKind, Verdict};
 use super::super::align::aligner::MonitorAction;
 use super::super::eskf::{InitialSigma, MeasKind, RejectReason, SensorErrors, UpdateReport};
 use super::super::gnss::{GnssFix, check_position, check_sigma, check_velocity};
 use super::super::mech::NavState;
 use super::super::rotation::{euler_from_quat, quat_from_euler};
-use super::{Engine, PENDING_MAX, Phase, T_EPS, YawInit};
+use super::{Engine, EngineStats, Filter, PENDING_MAX, Phase, T_EPS, YawInit};
 use nalgebra::Vector3;
 
 impl Engine {
@@ -278,42 +279,16 @@ impl Engine {
                 let std_v = std_v * scales.gnss_velocity.sqrt();
                 if self.cfg.gnss.use_position {
                     if let Some(pos) = &fix.pos {
-                        // Overconfident and drifting: fade the covariance before the update.
-                        let lambda = self.adapter.fading(
+                        let r = adaptive_update(
+                            filter,
+                            &mut self.adapter,
+                            &mut self.stats,
+                            &mut done,
                             GnssKind::Position,
-                            filter.gnss_hph_trace(&lever, false),
-                            std_p.norm_squared(),
+                            fix.t_s,
+                            (&lever, std_p.norm_squared()),
+                            |f| f.update_position(pos, &std_p, &lever),
                         );
-                        if lambda > 1.0 {
-                            filter.inflate_covariance(lambda);
-                            self.stats.fadings += 1;
-                            self.stats.max_fading = self.stats.max_fading.max(lambda);
-                        }
-                        let mut r = filter.update_position(pos, &std_p, &lever);
-                        self.adapter.on_update(
-                            GnssKind::Position,
-                            r.nis,
-                            r.dim,
-                            filter.gate_threshold(3),
-                            &Vector3::from(r.innovation),
-                            &normalized_innovation(&r),
-                        );
-                        if !r.accepted && r.reason == Some(RejectReason::Gate) {
-                            let innov = Vector3::from(r.innovation);
-                            let sigma = Vector3::from(r.innovation_std).norm();
-                            if self
-                                .adapter
-                                .on_rejected(GnssKind::Position, fix.t_s, &innov, sigma)
-                                == Verdict::Diverged
-                            {
-                                // Consecutive fixes agree with each other and not with the filter:
-                                // the filter is overconfident. Inflate so that this fix passes.
-                                filter.inflate_covariance(divergence_inflation(&r));
-                                self.stats.divergences += 1;
-                                done.push(r);
-                                r = filter.update_position(pos, &std_p, &lever);
-                            }
-                        }
                         if r.accepted {
                             self.adapter.on_accepted(GnssKind::Position);
                             self.stats.pos_accepted += 1;
@@ -339,40 +314,16 @@ impl Engine {
                 }
                 if self.cfg.gnss.use_velocity {
                     if let Some(v) = &fix.v_n {
-                        // Overconfident and drifting: fade the covariance before the update.
-                        let lambda = self.adapter.fading(
+                        let r = adaptive_update(
+                            filter,
+                            &mut self.adapter,
+                            &mut self.stats,
+                            &mut done,
                             GnssKind::Velocity,
-                            filter.gnss_hph_trace(&lever, true),
-                            std_v.norm_squared(),
+                            fix.t_s,
+                            (&lever, std_v.norm_squared()),
+                            |f| f.update_velocity(v, &std_v, &lever),
                         );
-                        if lambda > 1.0 {
-                            filter.inflate_covariance(lambda);
-                            self.stats.fadings += 1;
-                            self.stats.max_fading = self.stats.max_fading.max(lambda);
-                        }
-                        let mut r = filter.update_velocity(v, &std_v, &lever);
-                        self.adapter.on_update(
-                            GnssKind::Velocity,
-                            r.nis,
-                            r.dim,
-                            filter.gate_threshold(3),
-                            &Vector3::from(r.innovation),
-                            &normalized_innovation(&r),
-                        );
-                        if !r.accepted && r.reason == Some(RejectReason::Gate) {
-                            let innov = Vector3::from(r.innovation);
-                            let sigma = Vector3::from(r.innovation_std).norm();
-                            if self
-                                .adapter
-                                .on_rejected(GnssKind::Velocity, fix.t_s, &innov, sigma)
-                                == Verdict::Diverged
-                            {
-                                filter.inflate_covariance(divergence_inflation(&r));
-                                self.stats.divergences += 1;
-                                done.push(r);
-                                r = filter.update_velocity(v, &std_v, &lever);
-                            }
-                        }
                         if r.accepted {
                             self.adapter.on_accepted(GnssKind::Velocity);
                             self.stats.vel_accepted += 1;
@@ -443,6 +394,52 @@ impl Engine {
             self.last_zupt_s = t_s;
         }
     }
+}
+
+/// One GNSS position or velocity update with the adaptation around it: the fading factor before it
+/// (an overconfident, drifting filter), the NIS statistics after it, and — when consecutive rejected
+/// fixes agree with each other and not with the filter — the covariance inflated so that the fix
+/// passes, and the update done again. `lever_r` is the lever arm and tr R. The final report is returned;
+/// a report superseded by the retry goes to `done`.
+#[allow(clippy::too_many_arguments)]
+fn adaptive_update(
+    filter: &mut Filter,
+    adapter: &mut Adapter,
+    stats: &mut EngineStats,
+    done: &mut Vec<UpdateReport>,
+    kind: GnssKind,
+    t_s: f64,
+    lever_r: (&Vector3<f64>, f64),
+    update: impl Fn(&mut Filter) -> UpdateReport,
+) -> UpdateReport {
+    let (lever, tr_r) = lever_r;
+    let velocity = kind == GnssKind::Velocity;
+    let lambda = adapter.fading(kind, filter.gnss_hph_trace(lever, velocity), tr_r);
+    if lambda > 1.0 {
+        filter.inflate_covariance(lambda);
+        stats.fadings += 1;
+        stats.max_fading = stats.max_fading.max(lambda);
+    }
+    let mut r = update(filter);
+    adapter.on_update(
+        kind,
+        r.nis,
+        r.dim,
+        filter.gate_threshold(3),
+        &Vector3::from(r.innovation),
+        &normalized_innovation(&r),
+    );
+    if !r.accepted && r.reason == Some(RejectReason::Gate) {
+        let innov = Vector3::from(r.innovation);
+        let sigma = Vector3::from(r.innovation_std).norm();
+        if adapter.on_rejected(kind, t_s, &innov, sigma) == Verdict::Diverged {
+            filter.inflate_covariance(divergence_inflation(&r));
+            stats.divergences += 1;
+            done.push(r);
+            r = update(filter);
+        }
+    }
+    r
 }
 
 /// The innovation divided by its σ, per component.
