@@ -629,3 +629,86 @@ fn a_panicking_task_stops_the_node_non_zero_with_the_recording_flushed() {
     let poses = replay(dir);
     println!("{} poses replay from the recording", poses.len());
 }
+
+#[test]
+fn the_node_announces_itself_and_labels_its_payloads() {
+    // GIVEN a subscriber watching the node's liveliness token and its poses' encoding,
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ev = flight(dir, 8.0);
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    let mut ports = [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ];
+    let zport = free_port();
+    let child = start(dir, zport);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let seen = Arc::new(Mutex::new((Vec::<String>::new(), Vec::<String>::new())));
+    let s2 = seen.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    rt.spawn(async move {
+        let session = navfuse::io::zenoh_io::connect_peer(
+            &format!("tcp/127.0.0.1:{zport}"),
+            Duration::from_millis(200),
+        )
+        .await;
+        let alive = session
+            .liveliness()
+            .declare_subscriber("navfuse/*/alive")
+            .await
+            .unwrap();
+        let poses = session
+            .declare_subscriber("navfuse/e2e/pose")
+            .await
+            .unwrap();
+        ready_tx.send(()).unwrap();
+        loop {
+            tokio::select! {
+                s = alive.recv_async() => {
+                    let Ok(s) = s else { break };
+                    s2.lock().unwrap().0.push(format!("{:?} {}", s.kind(), s.key_expr()));
+                }
+                s = poses.recv_async() => {
+                    let Ok(s) = s else { break };
+                    let mut g = s2.lock().unwrap();
+                    if g.1.len() < 3 {
+                        g.1.push(s.encoding().to_string());
+                    }
+                }
+            }
+        }
+    });
+    ready_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+    let t0 = Instant::now();
+    for (t, p, b) in &ev {
+        sleep_until(t0, *t);
+        ports[*p].write_all(b).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    stop(child);
+    std::thread::sleep(Duration::from_millis(1500));
+    let g = seen.lock().unwrap();
+    println!("liveliness: {:?}; pose encodings: {:?}", g.0, g.1);
+    // THEN the token appears when the node runs and vanishes when it stops,
+    assert_eq!(
+        g.0.first().map(String::as_str),
+        Some("Put navfuse/e2e/alive")
+    );
+    assert_eq!(
+        g.0.last().map(String::as_str),
+        Some("Delete navfuse/e2e/alive")
+    );
+    // AND every pose says what it is.
+    assert!(!g.1.is_empty());
+    assert!(
+        g.1.iter()
+            .all(|e| e == "application/octet-stream;navfuse.Pose.v1"),
+        "{:?}",
+        g.1
+    );
+}

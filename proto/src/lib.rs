@@ -32,8 +32,19 @@ pub mod keys {
     pub fn status(node: &str) -> String {
         format!("navfuse/{node}/status")
     }
+    /// The node's liveliness token: present while the node runs (subscribers see it appear and
+    /// vanish, also when the node dies).
+    pub fn alive(node: &str) -> String {
+        format!("navfuse/{node}/alive")
+    }
     /// Everything every node publishes.
     pub const ALL: &str = "navfuse/**";
+}
+
+/// The Zenoh encoding every payload carries: `application/octet-stream` with this schema, e.g.
+/// `navfuse.Pose.v1` — a subscriber can tell the message type and layout version before decoding.
+pub fn encoding_schema(message: &str) -> String {
+    format!("navfuse.{message}.v{SCHEMA_VERSION}")
 }
 
 /// Navigation mode.

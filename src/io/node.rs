@@ -507,8 +507,12 @@ async fn publish(
     health_rx: &mut mpsc::Receiver<proto::Health>,
 ) -> anyhow::Result<()> {
     let zerr = |what: &'static str| move |e: zenoh::Error| anyhow::anyhow!("zenoh {what}: {e}");
+    let enc = |m: &str| {
+        zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(proto::encoding_schema(m))
+    };
     let pose_pub = session
         .declare_publisher(keys::pose(name))
+        .encoding(enc("Pose"))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
@@ -516,6 +520,7 @@ async fn publish(
         .map_err(zerr("publisher"))?;
     let heading_pub = session
         .declare_publisher(keys::heading(name))
+        .encoding(enc("Heading"))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
@@ -523,12 +528,19 @@ async fn publish(
         .map_err(zerr("publisher"))?;
     let health_pub = session
         .declare_publisher(keys::health(name))
+        .encoding(enc("Health"))
         .await
         .map_err(zerr("publisher"))?;
     let queryable = session
         .declare_queryable(keys::status(name))
         .await
         .map_err(zerr("queryable"))?;
+    // Present while this session lives: subscribers see the node appear and vanish.
+    let _alive = session
+        .liveliness()
+        .declare_token(keys::alive(name))
+        .await
+        .map_err(zerr("liveliness"))?;
     tracing::info!("publishing on navfuse/{name}/*");
     loop {
         tokio::select! {
@@ -557,7 +569,10 @@ async fn publish(
                     mode,
                     last_pose,
                 };
-                let _ = q.reply(q.key_expr().clone(), st.encode()).await;
+                let _ = q
+                    .reply(q.key_expr().clone(), st.encode())
+                    .encoding(enc("Status"))
+                    .await;
             }
             _ = cancel.cancelled(), if out_rx.is_closed() => break,
         }
