@@ -15,7 +15,7 @@
 //! - **Consistency**: fraction of epochs whose N, E and D errors all lie within 3σ; the same for yaw;
 //!   the mean position NEES (Σ (e/σ)² over N, E, D with the filter's σ, diagonal; 3 when consistent).
 //! - **False confidence**: epochs reporting σ_yaw < 2° while the yaw error exceeds 5°.
-//! - **Diverged**: a non-finite solution, no solution at all, more than 1 % of the IMU samples rejected
+//! - **Diverged**: a non-finite solution (state or σ), no solution at all, more than 1 % of the IMU samples rejected
 //!   as impossible, a horizontal error beyond `diverge_horizontal_m`, more than 1 % of the epochs
 //!   falsely confident, or a yaw RMS above `diverge_yaw_deg` (45°) over the steady window (the heading
 //!   is lost, even if GNSS keeps the position). A diverged run keeps its (finite) scores and carries the
@@ -210,9 +210,16 @@ impl<'a> RunScorer<'a> {
     }
 
     pub fn push(&mut self, est: &Estimate, mode: Mode) {
+        // A non-finite σ is as broken as a non-finite state: the run has diverged.
         let finite = est.pos.is_none_or(|p| p.is_finite())
             && est.v_n.is_none_or(|v| v.iter().all(|x| x.is_finite()))
-            && est.euler.is_none_or(|v| v.iter().all(|x| x.is_finite()));
+            && est.euler.is_none_or(|v| v.iter().all(|x| x.is_finite()))
+            && est
+                .std_pos_ned_m
+                .is_none_or(|v| v.iter().all(|x| x.is_finite()))
+            && est
+                .std_euler
+                .is_none_or(|v| v.iter().all(|x| x.is_finite()));
         if !finite {
             self.non_finite += 1;
             return;
@@ -387,5 +394,137 @@ impl<'a> RunScorer<'a> {
             imu_rejected,
             non_finite: self.non_finite,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sensors::logs::NavRecord;
+    use nalgebra::Vector3;
+
+    const T0: f64 = 100.0;
+
+    /// A straight truth north at 10 m/s for 300 s, heading 0, at 1 Hz.
+    fn truth() -> Truth {
+        let o = Geodetic::from_deg(40.0, -105.0, 1500.0);
+        Truth::new(
+            (0..=300)
+                .map(|k| NavRecord {
+                    t_s: T0 + k as f64,
+                    pos: Some(o.offset_ned(&Vector3::new(10.0 * k as f64, 0.0, 0.0))),
+                    v_n: Some(Vector3::new(10.0, 0.0, 0.0)),
+                    euler_deg: Some(Vector3::zeros()),
+                    yaw_deg: Some(0.0),
+                    ..Default::default()
+                })
+                .collect(),
+        )
+    }
+
+    /// An estimate at `k` s: `north_err` m off, yaw `yaw_err` ° off, with σ.
+    fn est(k: f64, north_err: f64, yaw_err: f64, std_n: f64, std_yaw: f64) -> Estimate {
+        let o = Geodetic::from_deg(40.0, -105.0, 1500.0);
+        Estimate {
+            t_s: T0 + k,
+            pos: Some(o.offset_ned(&Vector3::new(10.0 * k + north_err, 0.0, 0.0))),
+            v_n: Some(Vector3::new(10.0, 0.0, 0.0)),
+            euler: Some(Vector3::new(0.0, 0.0, yaw_err.to_radians())),
+            std_pos_ned_m: Some(Vector3::new(std_n, std_n, std_n)),
+            std_euler: Some(Vector3::new(0.01, 0.01, std_yaw.to_radians())),
+        }
+    }
+
+    fn score(f: impl Fn(f64) -> Estimate) -> RunScore {
+        let tr = truth();
+        let mut s = RunScorer::new(&tr, (T0, T0 + 300.0), ScoreConfig::default());
+        for k in 0..=300 {
+            s.push(&f(k as f64), Mode::Nav);
+        }
+        s.finish(30_000, 0)
+    }
+
+    #[test]
+    fn relative_errors_are_the_seeds_fractions() {
+        // 30 m off in a run that reaches 3000 m from the start: 1 %; a 9° yaw error: 5 % of 180°.
+        let r = score(|k| est(k, 30.0, 9.0, 10.0, 5.0));
+        let (m, sd) = r.rel_position.unwrap();
+        assert!((m - 0.01).abs() < 1e-4 && sd < 1e-4, "{m} {sd}");
+        assert!((r.rel_heading.unwrap().0 - 0.05).abs() < 1e-9);
+        // (the geodetic offset and difference agree to millimetres over 3 km)
+        assert!((r.whole.horizontal_m.unwrap().rms - 30.0).abs() < 1e-2);
+    }
+
+    #[test]
+    fn convergence_time_is_from_the_start_to_the_last_entry_below_2_degrees() {
+        // 10° until 50 s, 1° until 80 s, 3° at 90 s, then 0.5°: converged at 91 s.
+        let r = score(|k| {
+            let y = if k < 50.0 {
+                10.0
+            } else if k < 90.0 {
+                1.0
+            } else if k < 91.0 {
+                3.0
+            } else {
+                0.5
+            };
+            est(k, 0.0, y, 1.0, 5.0)
+        });
+        assert_eq!(r.t_converged_s, Some(91.0));
+        // Never below 2°: none.
+        assert_eq!(score(|k| est(k, 0.0, 4.0, 1.0, 5.0)).t_converged_s, None);
+    }
+
+    #[test]
+    fn the_heading_slope_is_the_steady_windows_least_squares_slope() {
+        // |yaw error| growing 1.5° per minute: slope 1.5 °/min.
+        let r = score(|k| est(k, 0.0, 1.5 * k / 60.0, 1.0, 50.0));
+        let s = r.heading_slope_deg_per_min.unwrap();
+        assert!((s - 1.5).abs() < 1e-9, "{s}");
+    }
+
+    #[test]
+    fn nees_and_3_sigma_fractions_follow_the_reported_sigma() {
+        // 2 m off north with σ 1 m on each axis: NEES 4, inside 3σ; with σ 0.5 m: NEES 16, outside.
+        let r = score(|k| est(k, 2.0, 0.0, 1.0, 1.0));
+        assert!((r.nees_pos.unwrap() - 4.0).abs() < 1e-3, "{:?}", r.nees_pos);
+        assert_eq!(r.within_3sigma_pos, Some(1.0));
+        let r = score(|k| est(k, 2.0, 0.0, 0.5, 1.0));
+        assert!(
+            (r.nees_pos.unwrap() - 16.0).abs() < 4e-3,
+            "{:?}",
+            r.nees_pos
+        );
+        assert_eq!(r.within_3sigma_pos, Some(0.0));
+    }
+
+    #[test]
+    fn false_confidence_counts_small_sigma_with_large_errors_and_marks_the_run() {
+        // 6° wrong with σ 1.5° for 10 epochs out of 301: 3.3 % > 1 % → diverged.
+        let r = score(|k| {
+            if (100.0..110.0).contains(&k) {
+                est(k, 0.0, 6.0, 1.0, 1.5)
+            } else {
+                est(k, 0.0, 0.5, 1.0, 1.5)
+            }
+        });
+        assert_eq!(r.false_confidence_epochs, 10);
+        assert!(r.diverged && r.diverged_reason.contains("confidently wrong"));
+        // The same error with an honest σ (10°): no false confidence, not diverged.
+        let r = score(|k| est(k, 0.0, 6.0, 1.0, 10.0));
+        assert_eq!(r.false_confidence_epochs, 0);
+        assert!(!r.diverged, "{}", r.diverged_reason);
+    }
+
+    #[test]
+    fn a_non_finite_sigma_and_a_lost_heading_count_as_diverged() {
+        let r = score(|k| est(k, 0.0, 0.0, if k == 150.0 { f64::NAN } else { 1.0 }, 1.0));
+        assert!(r.diverged && r.diverged_reason.contains("non-finite"));
+        let r = score(|k| est(k, 0.0, 90.0, 1.0, 60.0));
+        assert!(
+            r.diverged && r.diverged_reason.contains("heading lost"),
+            "{}",
+            r.diverged_reason
+        );
     }
 }
