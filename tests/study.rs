@@ -162,6 +162,15 @@ values = [2e4]
     let rep = navfuse::eval::report::study_report(&plan.study, plan.n_runs(), &rows, &[], &[]);
     assert!(!rep.md.contains("NaN") && !rep.html.contains("NaN"));
     assert!(rep.md.contains("100 % diverged"), "the ranking says so");
+    // AND the summary says why, by reason (the D = 1e8 runs never navigate).
+    assert!(
+        rep.md.contains("Diverged runs by reason:")
+            && rep
+                .md
+                .contains("with the IMU samples refused as impossible"),
+        "{}",
+        rep.md.lines().take(8).collect::<Vec<_>>().join("\n")
+    );
 }
 
 #[test]

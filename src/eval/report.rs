@@ -258,6 +258,16 @@ pub fn study_report(
         diverged,
         fc
     ));
+    if diverged > 0 {
+        // Why: a per-row flag alone hides cases that never navigate at all.
+        let mut by: std::collections::BTreeMap<&str, usize> = Default::default();
+        for r in rows.iter().filter(|r| r.diverged(&c)) {
+            *by.entry(divergence_category(&r.diverged_reason))
+                .or_default() += 1;
+        }
+        let parts: Vec<String> = by.iter().map(|(k, n)| format!("{n} {k}")).collect();
+        d.p(format!("Diverged runs by reason: {}.", parts.join("; ")));
+    }
     if !timing.is_empty() {
         d.table(
             &[
@@ -1006,4 +1016,23 @@ pub fn run_report(title: &str, score: &RunScore, trace: &[TracePoint]) -> Report
     }
     definitions(&mut d);
     d.render(title)
+}
+
+/// The category of a run's divergence reason, for the report's summary.
+fn divergence_category(reason: &str) -> &'static str {
+    if reason.contains("IMU samples impossible") {
+        "with the IMU samples refused as impossible (the run never navigates)"
+    } else if reason.contains("non-finite") {
+        "with a non-finite solution or σ"
+    } else if reason.contains("no solution") {
+        "without any solution"
+    } else if reason.contains("horizontal error") {
+        "with a horizontal error beyond the limit"
+    } else if reason.contains("confidently wrong") {
+        "with a confidently wrong heading on more than 1 % of the epochs"
+    } else if reason.contains("heading lost") {
+        "with the heading lost (yaw RMS above 45° over the steady window)"
+    } else {
+        "for another reason"
+    }
 }

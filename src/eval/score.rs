@@ -348,10 +348,11 @@ impl<'a> RunScorer<'a> {
         let total = imu_samples + imu_rejected;
         let reason = if self.non_finite > 0 {
             "non-finite solution".to_string()
+        } else if total > 0 && imu_rejected as f64 > 0.01 * total as f64 {
+            // Before "no solution": it says why there is none.
+            format!("{imu_rejected} of {total} IMU samples impossible")
         } else if epochs == 0 {
             "no solution".to_string()
-        } else if total > 0 && imu_rejected as f64 > 0.01 * total as f64 {
-            format!("{imu_rejected} of {total} IMU samples impossible")
         } else if self.max_horizontal > self.cfg.diverge_horizontal_m {
             format!(
                 "horizontal error {:.0} m > {:.0} m",
