@@ -206,3 +206,53 @@ fn decode_turns_receiver_logs_into_the_gnss_csv() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--protocol"));
 }
+
+#[test]
+fn the_reports_csv_carries_the_adaptation_in_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = navfuse(&[
+        "sim",
+        "--scenario",
+        "s-turns",
+        "--seed",
+        "2",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = navfuse(&[
+        "replay",
+        "--imu",
+        &p(d, "imu.csv"),
+        "--gnss",
+        &p(d, "gnss.csv"),
+        "--config",
+        &p(d, "config.toml"),
+        "--reports",
+        &p(d, "reports.csv"),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(d.join("reports.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[12..], ["fading", "r_scale_pos", "r_scale_vel"]);
+    let mut rows = 0;
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f.len(), header.len(), "{l}");
+        for v in &f[12..] {
+            let x: f64 = v.parse().unwrap();
+            assert!((1.0..=100.0).contains(&x), "{l}");
+        }
+        rows += 1;
+    }
+    assert!(rows > 1000, "{rows}");
+    // The replay's JSON carries the same, and the timing in use (no latency in a simulated flight).
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["noise_scales"]["fading"].as_f64().is_some(), "{v}");
+    let lat = v["imu_latency_s"].as_f64().unwrap();
+    assert!(lat.abs() < 0.01, "{lat}");
+    assert!(v["velocity_time_offset_s"].as_f64().unwrap().abs() < 0.01);
+}

@@ -71,6 +71,10 @@ struct ReplayOutput<'a> {
     /// The noise scales in force at the end, and the measured vibration (white-noise densities²).
     noise_scales: navfuse::nav::adapt::NoiseScales,
     vibration: Option<navfuse::nav::adapt::Vibration>,
+    /// The IMU latency applied at the end, its estimate, and the velocity time of validity in use.
+    imu_latency_s: f64,
+    imu_latency_estimate: Option<navfuse::nav::timing::TimeEstimate>,
+    velocity_time_offset_s: f64,
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
@@ -154,7 +158,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     let sum = replay::run(&mut engine, imu, gnss, &opts, |s, reps| {
         if let Some(w) = rep_writer.as_mut() {
             for r in reps {
-                if let Err(e) = write_report_row(w, r) {
+                if let Err(e) = write_report_row(w, r, &s.noise) {
                     write_err.get_or_insert(e);
                 }
             }
@@ -207,6 +211,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             course,
             noise_scales: engine.noise_scales(),
             vibration: engine.vibration(),
+            imu_latency_s: engine.imu_latency().0,
+            imu_latency_estimate: engine.imu_latency().1,
+            velocity_time_offset_s: engine.velocity_time_offset_s(),
         };
         println!("{}", serde_json::to_string_pretty(&o)?);
         return Ok(());

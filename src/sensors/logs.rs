@@ -666,12 +666,13 @@ pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution) -> std::io::Result<
     )
 }
 
-pub const REPORT_HEADER: &str = "t_s,kind,accepted,reason,nis,test_ratio,innov_0,innov_1,innov_2,innov_std_0,innov_std_1,innov_std_2";
+pub const REPORT_HEADER: &str = "t_s,kind,accepted,reason,nis,test_ratio,innov_0,innov_1,innov_2,innov_std_0,innov_std_1,innov_std_2,fading,r_scale_pos,r_scale_vel";
 
 /// Writes one measurement update report.
 pub fn write_report_row<W: Write>(
     w: &mut W,
     r: &crate::nav::eskf::UpdateReport,
+    noise: &crate::nav::adapt::NoiseScales,
 ) -> std::io::Result<()> {
     let kind = match r.kind {
         crate::nav::eskf::MeasKind::GnssPosition => "gnss_position",
@@ -685,7 +686,7 @@ pub fn write_report_row<W: Write>(
         .unwrap_or_default();
     writeln!(
         w,
-        "{:.6},{kind},{},{reason},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+        "{:.6},{kind},{},{reason},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3}",
         r.t_s,
         r.accepted as u8,
         r.nis,
@@ -695,7 +696,10 @@ pub fn write_report_row<W: Write>(
         r.innovation[2],
         r.innovation_std[0],
         r.innovation_std[1],
-        r.innovation_std[2]
+        r.innovation_std[2],
+        noise.fading,
+        noise.gnss_position,
+        noise.gnss_velocity
     )
 }
 

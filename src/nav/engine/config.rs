@@ -1,6 +1,6 @@
 //! The engine's settings (SI), its solution and its counters.
 
-use super::super::adapt::{AdaptConfig, VibrationConfig};
+use super::super::adapt::{AdaptConfig, NoiseScales, VibrationConfig};
 use super::super::align::aligner::AlignConfig;
 use super::super::align::gsf::GsfYaw;
 use super::super::earth::Geodetic;
@@ -227,6 +227,8 @@ pub struct Solution {
     pub sensor: SensorErrors,
     /// The GSF bank's composite yaw and variance, while it runs (aligning or monitoring).
     pub gsf: Option<GsfYaw>,
+    /// The adaptation in force: last fading factor, GNSS noise scales.
+    pub noise: NoiseScales,
 }
 
 impl Solution {

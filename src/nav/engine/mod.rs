@@ -611,6 +611,7 @@ impl Engine {
                 std_euler_rad: s.std_euler_rad,
                 sensor: s.sensor,
                 gsf: a.gsf_yaw(),
+                noise: self.adapter.scales(),
             });
         }
         let Phase::Running(f) = &self.phase else {
@@ -656,6 +657,7 @@ impl Engine {
             std_euler_rad: std_euler,
             sensor: *f.sensor(),
             gsf: self.monitor.as_ref().map(|m| m.gsf_yaw()),
+            noise: self.adapter.scales(),
         })
     }
 
