@@ -207,15 +207,30 @@ fn stop(mut child: std::process::Child) {
 }
 
 fn start(dir: &Path, port: u16) -> std::process::Child {
+    spawn_node(dir, &node_config(dir, port), &[])
+}
+
+/// `navfuse run --config cfg` in `dir`, with extra environment variables.
+fn spawn_node(dir: &Path, cfg: &Path, env: &[(&str, &str)]) -> std::process::Child {
     std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
         .arg("run")
         .arg("--config")
-        .arg(node_config(dir, port))
+        .arg(cfg)
         .current_dir(dir)
+        .envs(env.iter().copied())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::inherit())
         .spawn()
         .unwrap()
+}
+
+/// The IMU and GNSS pseudo-terminals of `node_config` (`dir/pty/imu`, `dir/pty/gnss`).
+fn fake_ports(dir: &Path) -> [FakePort; 2] {
+    std::fs::create_dir_all(dir.join("pty")).unwrap();
+    [
+        FakePort::create(&dir.join("pty/imu")).unwrap(),
+        FakePort::create(&dir.join("pty/gnss")).unwrap(),
+    ]
 }
 
 fn compare(got: &BTreeMap<u64, Vec<u8>>, want: &BTreeMap<u64, Vec<u8>>) {
@@ -244,11 +259,7 @@ fn ptys_to_node_to_zenoh_and_the_recording_replays_bit_for_bit() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 20.0);
-    std::fs::create_dir_all(dir.join("pty")).unwrap();
-    let mut ports = [
-        FakePort::create(&dir.join("pty/imu")).unwrap(),
-        FakePort::create(&dir.join("pty/gnss")).unwrap(),
-    ];
+    let mut ports = fake_ports(dir);
     let zport = free_port();
     let child = start(dir, zport);
     let (got, _rt) = subscribe(zport);
@@ -395,11 +406,7 @@ fn the_python_subscriber_decodes_the_live_poses() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 8.0);
-    std::fs::create_dir_all(dir.join("pty")).unwrap();
-    let mut ports = [
-        FakePort::create(&dir.join("pty/imu")).unwrap(),
-        FakePort::create(&dir.join("pty/gnss")).unwrap(),
-    ];
+    let mut ports = fake_ports(dir);
     let zport = free_port();
     let child = start(dir, zport);
     let (got, _rt) = subscribe(zport);
@@ -483,11 +490,7 @@ fn a_node_started_before_its_zenoh_peer_records_and_publishes_once_it_appears() 
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 10.0);
-    std::fs::create_dir_all(dir.join("pty")).unwrap();
-    let mut ports = [
-        FakePort::create(&dir.join("pty/imu")).unwrap(),
-        FakePort::create(&dir.join("pty/gnss")).unwrap(),
-    ];
+    let mut ports = fake_ports(dir);
     let zport = free_port();
     let cfg = node_config(dir, zport);
     let text = std::fs::read_to_string(&cfg).unwrap().replace(
@@ -496,15 +499,7 @@ fn a_node_started_before_its_zenoh_peer_records_and_publishes_once_it_appears() 
     );
     assert!(text.contains("mode = \"client\""));
     std::fs::write(&cfg, text).unwrap();
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
-        .arg("run")
-        .arg("--config")
-        .arg(&cfg)
-        .current_dir(dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::inherit())
-        .spawn()
-        .unwrap();
+    let child = spawn_node(dir, &cfg, &[]);
     let t0 = Instant::now();
     let mut sub: Option<(Arc<Mutex<Received>>, tokio::runtime::Runtime)> = None;
     for (t, p, b) in &ev {
@@ -585,22 +580,13 @@ fn a_panicking_task_stops_the_node_non_zero_with_the_recording_flushed() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 8.0);
-    std::fs::create_dir_all(dir.join("pty")).unwrap();
-    let mut ports = [
-        FakePort::create(&dir.join("pty/imu")).unwrap(),
-        FakePort::create(&dir.join("pty/gnss")).unwrap(),
-    ];
+    let mut ports = fake_ports(dir);
     let zport = free_port();
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
-        .arg("run")
-        .arg("--config")
-        .arg(node_config(dir, zport))
-        .current_dir(dir)
-        .env("NAVFUSE_INJECT_PANIC_AFTER_MSGS", "300")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::inherit())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_node(
+        dir,
+        &node_config(dir, zport),
+        &[("NAVFUSE_INJECT_PANIC_AFTER_MSGS", "300")],
+    );
     let t0 = Instant::now();
     for (t, p, b) in &ev {
         sleep_until(t0, *t);
@@ -636,11 +622,7 @@ fn the_node_announces_itself_and_labels_its_payloads() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let ev = flight(dir, 8.0);
-    std::fs::create_dir_all(dir.join("pty")).unwrap();
-    let mut ports = [
-        FakePort::create(&dir.join("pty/imu")).unwrap(),
-        FakePort::create(&dir.join("pty/gnss")).unwrap(),
-    ];
+    let mut ports = fake_ports(dir);
     let zport = free_port();
     let child = start(dir, zport);
     let rt = tokio::runtime::Builder::new_multi_thread()
