@@ -82,10 +82,11 @@ fn an_overconfident_spec_on_a_real_mems_recovers_without_resets_or_false_confide
         worst_resets = worst_resets.max(sum.engine.resets);
         worst_end = worst_end.max(end);
     }
-    // THEN no reset, no epoch with σ_yaw < 2° and a yaw error > 5°, and the heading right at the end.
+    // THEN no reset, no epoch with σ_yaw < 2° and a yaw error > 5°, and the heading right at the end
+    // (measured: ≤ 0.33°).
     assert_eq!(worst_resets, 0);
     assert_eq!(worst_wrong, 0);
-    assert!(worst_end < 1.0, "{worst_end}°");
+    assert!(worst_end < 0.5, "{worst_end}°");
 }
 
 #[test]
@@ -177,7 +178,8 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
     // (measured: 152 s, after the second turn; 10 Hz hands over after the first)
     assert!(t_nav < 160.0, "{t_nav}");
     assert_eq!(wrong, 0);
-    assert!(end < 1.0);
+    // (measured 0.12°)
+    assert!(end < 0.4, "{end}");
 }
 
 #[test]
@@ -234,6 +236,7 @@ fn starting_in_motion_before_a_turn_takes_the_tilt_from_the_alignment() {
     // bank needs more turning when its AHRS starts from the motion-averaged tilt)
     assert!(t_nav < 150.0, "{t_nav}");
     assert_eq!(wrong, 0);
-    assert!(end < 1.0);
-    assert!(tilt.x.abs().to_degrees() < 0.5 && tilt.y.abs().to_degrees() < 0.5);
+    // (measured: yaw 0.07°, roll/pitch 0.09° / 0.31°)
+    assert!(end < 0.3, "{end}");
+    assert!(tilt.x.abs().to_degrees() < 0.3 && tilt.y.abs().to_degrees() < 0.5);
 }

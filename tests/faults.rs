@@ -101,8 +101,8 @@ fn a_1_5_s_imu_gap_is_coasted_published_degraded_and_recovered_within_30_s() {
         "below 1 m {:.2} s after the gap; worst afterwards {worst_after:.3} m",
         recovered - b
     );
-    assert!(recovered - b < 5.0);
-    assert!(worst_after < 1.0);
+    assert!(recovered - b < 1.0);
+    assert!(worst_after < 0.5, "{worst_after}");
 }
 
 #[test]
@@ -134,7 +134,9 @@ fn an_imu_gap_longer_than_the_reinit_limit_realigns_from_scratch() {
     println!("nav again {:.1} s after the gap", first_nav - b);
     let end_err = horiz_err(&f, sols.last().unwrap());
     println!("horizontal error at the end: {end_err:.2} m");
-    assert!(end_err < 5.0);
+    // (measured: nav 24.8 s after the gap, 0.01 m at the end)
+    assert!(first_nav - b < 40.0);
+    assert!(end_err < 0.3, "{end_err}");
 }
 
 #[test]
@@ -188,5 +190,6 @@ fn a_fix_stamped_in_the_future_is_refused_and_aiding_resumes_at_the_next_good_fi
         .map(|s| horiz_err(&f, s))
         .fold(0.0, f64::max);
     println!("largest error after the bad fix: {worst:.3} m");
-    assert!(worst < 1.0);
+    // (measured 0.16 m, as without the fault)
+    assert!(worst < 0.4, "{worst}");
 }

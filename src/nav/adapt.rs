@@ -429,15 +429,6 @@ impl Adapter {
         }
     }
 
-    /// Rejected fixes in a row of this kind, and since when.
-    pub fn streak_len(&self, kind: GnssKind) -> (u32, f64) {
-        let s = match kind {
-            GnssKind::Position => &self.streak_pos,
-            GnssKind::Velocity => &self.streak_vel,
-        };
-        (s.n, s.first_t)
-    }
-
     fn streak(&mut self, kind: GnssKind) -> &mut Streak {
         match kind {
             GnssKind::Position => &mut self.streak_pos,

@@ -20,17 +20,6 @@ impl Engine {
             self.stats.gnss_invalid += 1;
             return;
         }
-        let future = self
-            .t_s
-            .is_some_and(|t| raw_fix.t_s + self.latency_s > t + self.cfg.max_gnss_lead_s);
-        if !future && check_position_opt(raw_fix) && check_velocity_opt(raw_fix) {
-            self.timing.push_gnss(
-                raw_fix.t_s,
-                raw_fix.pos.map(|p| (p.lat_rad, p.lon_rad, p.alt_m)),
-                raw_fix.v_n.as_ref(),
-                self.cfg.gnss.velocity_time_offset_s,
-            );
-        }
         // Onto the IMU's time line.
         let fix = &GnssFix {
             t_s: raw_fix.t_s + self.latency_s,
@@ -84,6 +73,13 @@ impl Engine {
         let Some(fix) = self.sanitize(fix) else {
             return;
         };
+        // The timing estimator works on the receiver's own stamps.
+        self.timing.push_gnss(
+            raw_fix.t_s,
+            fix.pos.map(|p| (p.lat_rad, p.lon_rad, p.alt_m)),
+            fix.v_n.as_ref(),
+            self.cfg.gnss.velocity_time_offset_s,
+        );
         self.last_gnss_t = Some(fix.t_s);
         // Position and velocity each go to the time line at their own time of validity.
         let off = self.velocity_time_offset_s();
@@ -457,12 +453,4 @@ fn normalized_innovation(r: &UpdateReport) -> Vector3<f64> {
 /// been at a quarter of the gate (bounded).
 fn divergence_inflation(r: &UpdateReport) -> f64 {
     (4.0 * r.test_ratio).clamp(2.0, 1e6)
-}
-
-fn check_position_opt(f: &GnssFix) -> bool {
-    f.pos.as_ref().is_none_or(|p| check_position(p).is_ok())
-}
-
-fn check_velocity_opt(f: &GnssFix) -> bool {
-    f.v_n.as_ref().is_none_or(|v| check_velocity(v).is_ok())
 }
