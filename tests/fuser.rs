@@ -327,7 +327,14 @@ fn a_port_mixing_ubx_and_nmea_uses_both() {
     let st = f.engine().stats();
     let epochs = s.events.iter().filter(|e| e.1 == 1).count() as u64;
     println!("{st:?}, {epochs} epochs");
-    assert_eq!(st.gnss_fixes, epochs, "every epoch reached the engine");
+    // Every epoch but the stream's first NMEA one: an NMEA epoch has no end marker, so the first is
+    // closed only when the next one begins — after the NAV-PVT of the epoch between them, which makes
+    // it out of order (the UBX fix has carried the GPS week from its UTC date since 0.2).
+    assert_eq!(
+        st.gnss_fixes,
+        epochs - 1,
+        "every epoch but the first NMEA one"
+    );
     assert!(st.gnss_stale <= 2, "{st:?}");
     assert!(st.pos_accepted > 3000, "{st:?}");
     let (h, y, _) = errors(&s, &poses);

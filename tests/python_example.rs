@@ -4,7 +4,9 @@
 //! encoded here, decoded by the script, and compared field by field. Needs `python3` (CI has it);
 //! the live half of the example is tested in node_e2e.rs.
 
-use navfuse_proto::{Heading, Health, Mode, PortHealth, Pose, SCHEMA_VERSION, Status, Versioned};
+use navfuse_proto::{
+    Heading, Health, Mode, PortHealth, Pose, SCHEMA_MINOR, SCHEMA_VERSION, Status, Versioned,
+};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -96,9 +98,13 @@ fn same(path: &str, py: &Value, rs: &Value) {
 fn pose(seq: u64, mode: Mode) -> Pose {
     Pose {
         schema: SCHEMA_VERSION,
+        minor: SCHEMA_MINOR,
         seq,
+        gps_week: u16::MAX,
         t_gps_s: 604_799.995,
+        t_tai_ns: navfuse_proto::tai_ns_of_gps(2400, 604_799.995),
         t_host_ns: u64::MAX,
+        t_host_unix_ns: 1_781_000_000_123_456_789,
         lat_deg: -33.856_789_012_345,
         lon_deg: 151.215_296_789_01,
         alt_m: -12.345_678,
@@ -137,9 +143,13 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
     let headings: Vec<Heading> = (0..4)
         .map(|k| Heading {
             schema: SCHEMA_VERSION,
+            minor: SCHEMA_MINOR,
             seq: 1 << (k * 20),
+            gps_week: 127 + k as u16,
             t_gps_s: 0.005 * k as f64,
+            t_tai_ns: k,
             t_host_ns: 1_700_000_000_000_000_000 + k,
+            t_host_unix_ns: 1 << (k * 16),
             yaw_rad: -3.0 + k as f32,
             std_yaw_rad: 0.017,
             mode: [Mode::Align, Mode::Nav, Mode::Coast, Mode::Degraded][k as usize],
@@ -171,8 +181,10 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
     let health = [
         Health {
             schema: SCHEMA_VERSION,
+            minor: SCHEMA_MINOR,
             seq: 5,
             t_host_ns: 9,
+            t_host_unix_ns: u64::MAX,
             uptime_s: 3600.25,
             mode: Mode::Coast,
             // A long name: its length is a two-byte varint.
@@ -189,11 +201,21 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
             latency_p50_us: 57.5,
             latency_p99_us: 196.0,
             latency_max_us: 1234.5,
+            fading: 3.5,
+            gnss_pos_noise_scale: 2.25,
+            gnss_vel_noise_scale: 0.5,
+            outliers: 128,
+            divergences: 1,
+            resets: 0,
+            reinits: 300,
+            imu_gaps: u64::MAX,
         },
         Health {
             schema: SCHEMA_VERSION,
+            minor: SCHEMA_MINOR,
             seq: 6,
             t_host_ns: 10,
+            t_host_unix_ns: 0,
             uptime_s: 0.0,
             mode: Mode::Align,
             ports: vec![],
@@ -209,6 +231,14 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
             latency_p50_us: -1.0,
             latency_p99_us: -1.0,
             latency_max_us: -1.0,
+            fading: 1.0,
+            gnss_pos_noise_scale: 1.0,
+            gnss_vel_noise_scale: 1.0,
+            outliers: 0,
+            divergences: 0,
+            resets: 0,
+            reinits: 0,
+            imu_gaps: 0,
         },
     ];
     let got = decode(
@@ -223,6 +253,7 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
 
     let status = [Some(pose(42, Mode::Nav)), None].map(|last_pose| Status {
         schema: SCHEMA_VERSION,
+        minor: SCHEMA_MINOR,
         node: "heli-1".into(),
         version: "0.1.0".into(),
         config: "ports [imu, gnss]".into(),
@@ -241,6 +272,43 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
     }
 }
 
+/// Bytes of the fields 2.1 appended to `Health` when they are small: 3 f32 + 5 one-byte varints.
+const HEALTH_2_1_TAIL: usize = 3 * 4 + 5;
+
+fn health_message() -> Vec<u8> {
+    Health {
+        schema: SCHEMA_VERSION,
+        minor: SCHEMA_MINOR,
+        seq: 1,
+        t_host_ns: 2,
+        t_host_unix_ns: 3,
+        uptime_s: 4.0,
+        mode: Mode::Nav,
+        ports: vec![],
+        gnss_quality: "fix3d".into(),
+        gnss_std_h_m: 1.0,
+        gnss_num_sv: 8,
+        pos_test_ratio: 0.5,
+        vel_test_ratio: 0.5,
+        updates_accepted: 5,
+        updates_rejected: 6,
+        imu_dropped: 0,
+        gnss_late: 0,
+        latency_p50_us: 5.0,
+        latency_p99_us: 6.0,
+        latency_max_us: 7.0,
+        fading: 1.0,
+        gnss_pos_noise_scale: 1.0,
+        gnss_vel_noise_scale: 1.0,
+        outliers: 1,
+        divergences: 2,
+        resets: 3,
+        reinits: 4,
+        imu_gaps: 5,
+    }
+    .encode()
+}
+
 #[test]
 fn the_python_decoder_refuses_bad_bytes_with_a_message() {
     let good = pose(1, Mode::Nav).encode();
@@ -248,7 +316,7 @@ fn the_python_decoder_refuses_bad_bytes_with_a_message() {
     let mut v2 = pose(1, Mode::Nav);
     v2.schema = SCHEMA_VERSION + 1;
     let e = decode("pose", &frames(&[v2.encode()])).unwrap_err();
-    assert!(e.contains("schema version 2"), "{e}");
+    assert!(e.contains("schema version 3"), "{e}");
     // Truncated message, trailing bytes, a bad mode index, a truncated frame length.
     let e = decode("pose", &frames(&[good[..good.len() - 3].to_vec()])).unwrap_err();
     assert!(e.contains("truncated"), "{e}");
@@ -256,6 +324,24 @@ fn the_python_decoder_refuses_bad_bytes_with_a_message() {
     long.push(0);
     let e = decode("pose", &frames(&[long])).unwrap_err();
     assert!(e.contains("trailing"), "{e}");
+    // A newer minor version: the bytes appended after the fields it knows are ignored (the
+    // evolution rule); an older one reads its missing fields as zero.
+    let mut newer = pose(1, Mode::Nav);
+    newer.minor = SCHEMA_MINOR + 1;
+    let mut newer = newer.encode();
+    newer.extend_from_slice(&[7, 7, 7]);
+    let got = decode("pose", &frames(&[newer])).unwrap();
+    assert_eq!(got[0]["minor"], SCHEMA_MINOR + 1);
+    assert_eq!(got[0]["seq"], 1);
+    let mut h = Health::decode(&health_message()).unwrap();
+    h.minor = 0;
+    let mut b = h.encode();
+    b.truncate(b.len() - HEALTH_2_1_TAIL);
+    let got = decode("health", &frames(&[b])).unwrap();
+    assert_eq!(got[0]["minor"], 0);
+    assert_eq!(got[0]["fading"], 0.0);
+    assert_eq!(got[0]["imu_gaps"], 0);
+    assert_eq!(got[0]["latency_max_us"], 7.0);
     let mut bad_mode = good.clone();
     *bad_mode.last_mut().unwrap() = 9;
     let e = decode("pose", &frames(&[bad_mode])).unwrap_err();

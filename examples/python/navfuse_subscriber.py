@@ -19,7 +19,12 @@ import math
 import struct
 import sys
 
-SCHEMA_VERSION = 1
+# Major and minor version of the layouts this decoder knows (proto/README.md, "Versions"): another
+# major is refused; a newer minor has fields appended at the end, which are ignored; an older minor
+# lacks the newest fields, which read as zero.
+SCHEMA_VERSION = 2
+SCHEMA_MINOR = 1
+MINOR_PADDING = 128
 MODES = ["align", "nav", "coast", "degraded"]
 
 
@@ -35,6 +40,8 @@ class Reader:
     def __init__(self, data: bytes):
         self.b = data
         self.i = 0
+        self.sent_len = len(data)
+        self.minor = SCHEMA_MINOR
 
     def varint(self, max_bits: int) -> int:
         v, shift = 0, 0
@@ -98,25 +105,44 @@ class Reader:
             raise DecodeError("bad mode %d" % k)
         return MODES[k]
 
-    def schema(self) -> int:
+    def versions(self) -> dict:
+        """The message's major and minor version (first two fields)."""
         v = self.u16()
         if v != SCHEMA_VERSION:
             raise DecodeError("schema version %d, this decoder reads %d" % (v, SCHEMA_VERSION))
-        return v
+        self.minor = self.u16()
+        if self.minor < SCHEMA_MINOR:
+            # An older sender: the fields appended since read as zero.
+            self.b = self.b + bytes(MINOR_PADDING)
+        return {"schema": v, "minor": self.minor}
 
 
 def _done(r: Reader, msg: dict) -> dict:
+    if r.minor > SCHEMA_MINOR:
+        return msg  # a newer sender: the fields appended after ours are ignored
+    if r.minor < SCHEMA_MINOR:
+        if r.i < r.sent_len:
+            raise DecodeError("%d trailing bytes" % (r.sent_len - r.i))
+        return msg
     if r.i != len(r.b):
         raise DecodeError("%d trailing bytes" % (len(r.b) - r.i))
     return msg
 
 
-def _pose_fields(r: Reader) -> dict:
+def _times(r: Reader) -> dict:
     return {
-        "schema": r.schema(),
         "seq": r.u64(),
+        "gps_week": r.u16(),
         "t_gps_s": r.f64(),
+        "t_tai_ns": r.u64(),
         "t_host_ns": r.u64(),
+        "t_host_unix_ns": r.u64(),
+    }
+
+
+def _pose_fields(r: Reader, m: dict) -> dict:
+    m.update(_times(r))
+    m.update({
         "lat_deg": r.f64(),
         "lon_deg": r.f64(),
         "alt_m": r.f64(),
@@ -128,28 +154,21 @@ def _pose_fields(r: Reader) -> dict:
         "std_vel_ned_mps": r.f32s(3),
         "std_euler_rad": r.f32s(3),
         "mode": r.mode(),
-    }
+    })
+    return m
 
 
 def decode_pose(data: bytes) -> dict:
     r = Reader(data)
-    return _done(r, _pose_fields(r))
+    return _done(r, _pose_fields(r, r.versions()))
 
 
 def decode_heading(data: bytes) -> dict:
     r = Reader(data)
-    return _done(
-        r,
-        {
-            "schema": r.schema(),
-            "seq": r.u64(),
-            "t_gps_s": r.f64(),
-            "t_host_ns": r.u64(),
-            "yaw_rad": r.f32(),
-            "std_yaw_rad": r.f32(),
-            "mode": r.mode(),
-        },
-    )
+    m = r.versions()
+    m.update(_times(r))
+    m.update({"yaw_rad": r.f32(), "std_yaw_rad": r.f32(), "mode": r.mode()})
+    return _done(r, m)
 
 
 def _port(r: Reader) -> dict:
@@ -170,7 +189,9 @@ def _port(r: Reader) -> dict:
 
 def decode_health(data: bytes) -> dict:
     r = Reader(data)
-    m = {"schema": r.schema(), "seq": r.u64(), "t_host_ns": r.u64(), "uptime_s": r.f64(), "mode": r.mode()}
+    m = r.versions()
+    m.update({"seq": r.u64(), "t_host_ns": r.u64(), "t_host_unix_ns": r.u64(), "uptime_s": r.f64(),
+              "mode": r.mode()})
     m["ports"] = [_port(r) for _ in range(r.u64())]
     m["gnss_quality"] = r.string()
     m["gnss_std_h_m"] = r.f32()
@@ -184,20 +205,27 @@ def decode_health(data: bytes) -> dict:
     m["latency_p50_us"] = r.f32()
     m["latency_p99_us"] = r.f32()
     m["latency_max_us"] = r.f32()
+    # appended in 2.1
+    m["fading"] = r.f32()
+    m["gnss_pos_noise_scale"] = r.f32()
+    m["gnss_vel_noise_scale"] = r.f32()
+    for k in ("outliers", "divergences", "resets", "reinits", "imu_gaps"):
+        m[k] = r.u64()
     return _done(r, m)
 
 
 def decode_status(data: bytes) -> dict:
     r = Reader(data)
-    m = {
-        "schema": r.schema(),
+    m = r.versions()
+    m.update({
         "node": r.string(),
         "version": r.string(),
         "config": r.string(),
         "uptime_s": r.f64(),
         "mode": r.mode(),
-    }
-    m["last_pose"] = _pose_fields(r) if r.bool() else None
+    })
+    # The Pose inside carries its own versions (the same as the Status's).
+    m["last_pose"] = _pose_fields(r, {"schema": r.u16(), "minor": r.u16()}) if r.bool() else None
     return _done(r, m)
 
 
@@ -227,8 +255,9 @@ def human(kind: str, m: dict) -> str:
             "%s %s %.0f Hz errors %d lost %d" % (
                 p["name"], "up" if p["connected"] else "DOWN", p["rate_hz"], p["parse_errors"], p["lost_count"])
             for p in m["ports"])
-        return "health #%d %s | %s | GNSS %s σh %.2f m" % (
-            m["seq"], m["mode"], ports, m["gnss_quality"], m["gnss_std_h_m"])
+        return "health #%d %s | %s | GNSS %s σh %.2f m | fading %.2f R×(%.2f, %.2f) divergences %d resets %d" % (
+            m["seq"], m["mode"], ports, m["gnss_quality"], m["gnss_std_h_m"], m["fading"],
+            m["gnss_pos_noise_scale"], m["gnss_vel_noise_scale"], m["divergences"], m["resets"])
     return json.dumps(m)
 
 

@@ -140,7 +140,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
 }
 
 /// CPU time (user + system) of a process [s], from /proc.
-fn cpu_s(pid: u32) -> Option<f64> {
+pub(super) fn cpu_s(pid: u32) -> Option<f64> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name (which may contain spaces) in parentheses.
     let rest = &s[s.rfind(')')? + 2..];

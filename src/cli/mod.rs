@@ -1,6 +1,7 @@
 //! Subcommands of the `navfuse` binary.
 
 mod bench;
+mod bench_faults;
 mod decode_cmd;
 mod eval_cmd;
 mod files;
@@ -232,6 +233,16 @@ pub enum Cmd {
         /// Repetitions (the median is reported).
         #[arg(long, default_value_t = 5)]
         repeat: usize,
+        /// With `node`: a 420 s flight through a scripted sequence of installation faults, and the
+        /// table of detection and recovery times, poses lost and wrong `nav` poses.
+        #[arg(long)]
+        faults: bool,
+        /// With `--faults`: a 180 s flight with one fault of each family (the test suite's).
+        #[arg(long)]
+        quick: bool,
+        /// With `--faults`: also write the table as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
 }
 
@@ -382,7 +393,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             what,
             seconds,
             repeat,
+            faults,
+            quick,
+            json,
         } => match what.as_str() {
+            "node" if faults => bench_faults::bench_node_faults(quick, json.as_deref()),
+            _ if faults => Err(anyhow::anyhow!("--faults goes with `bench node`")),
             "replay" => bench::bench(seconds.unwrap_or(600.0), repeat),
             "node" => bench::bench_node(seconds.unwrap_or(60.0)),
             w => Err(anyhow::anyhow!("bench {w:?}: replay or node")),

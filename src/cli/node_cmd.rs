@@ -318,7 +318,9 @@ pub fn replay_recording(a: RecordingArgs) -> anyhow::Result<()> {
     }
     let cfg = LoadedNode::from_texts(&header.config_toml, &header.navigation_toml)
         .context("the configuration stored in the recording")?;
-    let mut fuser = Fuser::new(cfg.fuser_config()?);
+    let mut fcfg = cfg.fuser_config()?;
+    fcfg.host_origin = header.host_origin();
+    let mut fuser = Fuser::new(fcfg);
     let mut csv = match &a.out {
         Some(p) => {
             let mut w = create(p)?;

@@ -271,7 +271,7 @@ pub fn eval_run(a: EvalRunArgs) -> anyhow::Result<()> {
         scorer.push(&Estimate::from(s), s.mode)
     })?;
     let trace = std::mem::take(&mut scorer.trace);
-    let score = scorer.finish(sum.engine.imu_samples, sum.engine.imu_rejected);
+    let score = scorer.finish(&sum.engine);
     let title = format!(
         "navfuse eval run: {}",
         a.imu.parent().unwrap_or(Path::new(".")).display()

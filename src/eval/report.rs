@@ -1032,6 +1032,12 @@ fn divergence_category(reason: &str) -> &'static str {
         "with a confidently wrong heading on more than 1 % of the epochs"
     } else if reason.contains("heading lost") {
         "with the heading lost (yaw RMS above 45° over the steady window)"
+    } else if reason.contains("resets") {
+        "with more than 2 position/velocity resets"
+    } else if reason.contains("divergence inflations") {
+        "with more than 5 divergence inflations"
+    } else if reason.contains("GNSS updates rejected") {
+        "with more than 20 % of the GNSS updates rejected"
     } else {
         "for another reason"
     }

@@ -78,6 +78,12 @@ pub struct WindowErrors {
     pub yaw_deg: Option<ErrStats>,
 }
 
+/// A run whose filter needed more than this many resets, or divergence inflations, or rejected more
+/// than this fraction of its GNSS updates, did not work, whatever its errors: it is diverged.
+pub const MAX_RESETS: u64 = 2;
+pub const MAX_DIVERGENCES: u64 = 5;
+pub const MAX_FIX_REJECTED: f64 = 0.2;
+
 /// Everything one run is scored by.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunScore {
@@ -102,6 +108,14 @@ pub struct RunScore {
     pub t_nav_s: Option<f64>,
     pub imu_rejected: u64,
     pub non_finite: u64,
+    /// The engine's position/velocity resets, divergence inflations, and the fraction of GNSS
+    /// position and velocity updates it rejected (`None`: no update tried).
+    #[serde(default)]
+    pub resets: u64,
+    #[serde(default)]
+    pub divergences: u64,
+    #[serde(default)]
+    pub fix_rejected_fraction: Option<f64>,
 }
 
 /// Thresholds of the score.
@@ -328,8 +342,12 @@ impl<'a> RunScorer<'a> {
         }
     }
 
-    /// The score; `imu_samples`/`imu_rejected` from the engine's counters.
-    pub fn finish(self, imu_samples: u64, imu_rejected: u64) -> RunScore {
+    /// The score, with the engine's counters.
+    pub fn finish(self, st: &crate::nav::engine::EngineStats) -> RunScore {
+        let (imu_samples, imu_rejected) = (st.imu_samples, st.imu_rejected);
+        let tried = st.pos_accepted + st.pos_rejected + st.vel_accepted + st.vel_rejected;
+        let fix_rejected =
+            (tried > 0).then(|| (st.pos_rejected + st.vel_rejected) as f64 / tried as f64);
         let stats = |a: &[Acc; 6]| WindowErrors {
             horizontal_m: a[0].stats(),
             vertical_m: a[1].stats(),
@@ -371,6 +389,22 @@ impl<'a> RunScorer<'a> {
                 "heading lost: yaw RMS {:.0}° > {:.0}° over the steady window",
                 y.rms, self.cfg.diverge_yaw_deg
             )
+        } else if st.resets > MAX_RESETS {
+            format!(
+                "{} position/velocity resets (more than {MAX_RESETS})",
+                st.resets
+            )
+        } else if st.divergences > MAX_DIVERGENCES {
+            format!(
+                "{} divergence inflations (more than {MAX_DIVERGENCES})",
+                st.divergences
+            )
+        } else if let Some(f) = fix_rejected.filter(|f| *f > MAX_FIX_REJECTED) {
+            format!(
+                "{:.0} % of the GNSS updates rejected (more than {:.0} %)",
+                100.0 * f,
+                100.0 * MAX_FIX_REJECTED
+            )
         } else {
             String::new()
         };
@@ -394,6 +428,9 @@ impl<'a> RunScorer<'a> {
             t_nav_s: self.t_nav,
             imu_rejected,
             non_finite: self.non_finite,
+            resets: st.resets,
+            divergences: st.divergences,
+            fix_rejected_fraction: fix_rejected,
         }
     }
 }
@@ -437,12 +474,55 @@ mod tests {
     }
 
     fn score(f: impl Fn(f64) -> Estimate) -> RunScore {
+        score_with(
+            f,
+            &crate::nav::engine::EngineStats {
+                imu_samples: 30_000,
+                ..Default::default()
+            },
+        )
+    }
+
+    fn score_with(f: impl Fn(f64) -> Estimate, st: &crate::nav::engine::EngineStats) -> RunScore {
         let tr = truth();
         let mut s = RunScorer::new(&tr, (T0, T0 + 300.0), ScoreConfig::default());
         for k in 0..=300 {
             s.push(&f(k as f64), Mode::Nav);
         }
-        s.finish(30_000, 0)
+        s.finish(st)
+    }
+
+    #[test]
+    fn resets_divergences_and_rejected_fixes_enter_the_diverged_rule() {
+        use crate::nav::engine::EngineStats;
+        let good = |k| est(k, 0.1, 0.1, 1.0, 1.0);
+        let st = |resets, divergences, pos_rejected| EngineStats {
+            imu_samples: 30_000,
+            pos_accepted: 300 - pos_rejected,
+            pos_rejected,
+            vel_accepted: 300,
+            resets,
+            divergences,
+            ..Default::default()
+        };
+        // At the limits: fine, and the columns say so.
+        let r = score_with(good, &st(2, 5, 120));
+        assert!(!r.diverged, "{}", r.diverged_reason);
+        assert_eq!((r.resets, r.divergences), (2, 5));
+        assert!((r.fix_rejected_fraction.unwrap() - 0.2).abs() < 1e-12);
+        // One more of each: diverged, with the reason.
+        let r = score_with(good, &st(3, 0, 0));
+        assert!(r.diverged && r.diverged_reason.contains("3 position/velocity resets"));
+        let r = score_with(good, &st(0, 6, 0));
+        assert!(r.diverged && r.diverged_reason.contains("6 divergence inflations"));
+        let r = score_with(good, &st(0, 0, 121));
+        assert!(
+            r.diverged
+                && r.diverged_reason
+                    .contains("20 % of the GNSS updates rejected"),
+            "{}",
+            r.diverged_reason
+        );
     }
 
     #[test]

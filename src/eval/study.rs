@@ -610,7 +610,7 @@ impl Plan {
             scorer.push(&super::compare::Estimate::from(sol), sol.mode)
         });
         let trace = std::mem::take(&mut scorer.trace);
-        let score = scorer.finish(sum.engine.imu_samples, sum.engine.imu_rejected);
+        let score = scorer.finish(&sum.engine);
         RunResult {
             id,
             initial_heading_error_deg: err_deg,
@@ -718,6 +718,9 @@ fn score_columns() -> Vec<String> {
         "t_nav_s",
         "imu_rejected",
         "non_finite",
+        "resets",
+        "divergences",
+        "fix_rejected_fraction",
     ] {
         c.push(s.into());
     }
@@ -764,6 +767,9 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(s.t_nav_s),
         n(Some(s.imu_rejected as f64)),
         n(Some(s.non_finite as f64)),
+        n(Some(s.resets as f64)),
+        n(Some(s.divergences as f64)),
+        n(s.fix_rejected_fraction),
     ]);
     f
 }

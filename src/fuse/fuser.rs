@@ -73,6 +73,23 @@ pub struct FuserConfig {
     /// An IMU silent this long makes the node publish its last pose as `degraded` [s].
     pub imu_silent_s: f64,
     pub clock: ClockMapConfig,
+    /// The host clocks at the node's time origin (host time 0), for the wire's host stamps.
+    pub host_origin: HostOrigin,
+}
+
+/// A pose whose newest IMU sample arrived this long after its time of validity (a backlog after a
+/// port came back) is published `degraded` [s].
+const STALE_POSE_S: f64 = 0.2;
+
+/// Health is reported once per this period of host time [s].
+const HEALTH_PERIOD_S: f64 = 1.0;
+
+/// `CLOCK_MONOTONIC` and `CLOCK_REALTIME` [ns] at the node's host time 0: the fuser's host times
+/// are offsets from it. Recorded in the recording header, so a replay stamps as the live run did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HostOrigin {
+    pub monotonic_ns: u64,
+    pub realtime_ns: u64,
 }
 
 impl FuserConfig {
@@ -91,6 +108,7 @@ impl FuserConfig {
             date_hint: None,
             imu_silent_s: 0.2,
             clock: ClockMapConfig::default(),
+            host_origin: HostOrigin::default(),
         }
     }
 }
@@ -111,7 +129,7 @@ pub enum Input<'a> {
         port: usize,
         t_host_ns: u64,
     },
-    /// The node's 1 Hz tick: health, and the check for a silent IMU.
+    /// The node's tick (10 Hz): the check for a silent IMU, and health once a second.
     Tick {
         t_host_ns: u64,
     },
@@ -168,6 +186,8 @@ pub struct Fuser {
     /// GPS seconds (continuous) of the last fix, for ordering.
     last_fix_gps_s: Option<f64>,
     gps_week_rollovers: i64,
+    /// A receiver has said the GPS week (else the week count is relative and not published).
+    week_known: bool,
     last_tow: Option<f64>,
     latest_fix: Option<DecodedFix>,
     reports: Vec<UpdateReport>,
@@ -177,6 +197,9 @@ pub struct Fuser {
     imu_samples: u64,
     seq: u64,
     health_seq: u64,
+    /// Arrival of the newest IMU sample minus its time of validity and the fixed latency [s].
+    imu_backlog_s: f64,
+    last_health_ns: Option<u64>,
     first_ns: Option<u64>,
     last_pose: Option<proto::Pose>,
     /// Scratch for GNSS events of one push.
@@ -258,6 +281,7 @@ impl Fuser {
             last_fed: None,
             last_fix_gps_s: None,
             gps_week_rollovers: 0,
+            week_known: false,
             last_tow: None,
             latest_fix: None,
             reports: Vec::new(),
@@ -267,6 +291,8 @@ impl Fuser {
             imu_samples: 0,
             seq: 0,
             health_seq: 0,
+            imu_backlog_s: 0.0,
+            last_health_ns: None,
             first_ns: None,
             last_pose: None,
             events: Vec::new(),
@@ -425,11 +451,16 @@ impl Fuser {
             dtheta_b: self.cfg.c_bs * dth,
             dvel_b: self.cfg.c_bs * dv,
         };
-        if !inc.is_finite() {
+        // A corrupt sample is refused here, before the output predictor could integrate it (the
+        // engine would refuse it only after the horizon's delay).
+        if !inc.is_plausible() {
             self.ports[port].rejected += 1;
             return;
         }
         self.imu_samples += 1;
+        // How long after its time of validity this sample reached us (beyond the fixed latency): a
+        // backlog read after a port came back is old news, however well stamped.
+        self.imu_backlog_s = arrival - self.cfg.imu_latency_s - t;
         self.buffer.push_back(inc);
         // Feed the engine up to the horizon.
         let horizon = t - self.cfg.horizon_s;
@@ -476,30 +507,59 @@ impl Fuser {
             .map(|i| sol.sensor.correct(&i))
             .unwrap_or(zero);
         let mut omega = sol.omega_ib_b;
+        // A gap in the IMU stream ahead of the horizon: coasted over as the engine will (on the
+        // next sample's mean rates), and one the engine will call long makes the pose `degraded`
+        // now rather than after the horizon's delay.
+        let mut long_gap = false;
+        let max_gap = self.engine.config().max_imu_gap_s;
         for raw in &self.buffer {
             if raw.t_s <= nav.t_s {
                 continue;
             }
-            let cur = sol.sensor.correct(raw);
+            let mut cur = sol.sensor.correct(raw);
+            let gap = cur.t_s - nav.t_s;
+            if gap > cur.dt_s + 1e-6 {
+                long_gap |= gap > max_gap;
+                let k = gap / cur.dt_s;
+                cur.dtheta_b *= k;
+                cur.dvel_b *= k;
+                cur.dt_s = gap;
+            }
             nav = mechanize(&nav, &prev, &cur);
             omega = cur.omega_b();
             prev = cur;
         }
         let (roll, pitch, yaw) = crate::nav::rotation::euler_from_quat(&nav.q_nb);
-        let t_gps = self
+        // Continuous GPS seconds of the time of validity (weeks since the GPS epoch when known).
+        let gps = self
             .gnss_clock
             .offset()
-            .map(|o| nav.t_s + self.cfg.gnss_latency_s - o)
-            .map(|g| g.rem_euclid(604_800.0))
-            .unwrap_or(f64::NAN);
+            .map(|o| nav.t_s + self.cfg.gnss_latency_s - o);
+        let (week, t_gps) = match gps {
+            Some(g) if g.is_finite() => {
+                let w = (g / 604_800.0).floor();
+                let known = self.week_known && (0.0..=u16::MAX as f64).contains(&w);
+                (if known { w as u16 } else { 0 }, g - w * 604_800.0)
+            }
+            _ => (0, f64::NAN),
+        };
+        let t_tai = if week > 0 {
+            proto::tai_ns_of_gps(week, t_gps)
+        } else {
+            0
+        };
         let t_ns = (nav.t_s * 1e9).round().max(0.0) as u64;
         let q = nav.q_nb.coords; // (i, j, k, w)
         self.seq += 1;
         let pose = proto::Pose {
             schema: proto::SCHEMA_VERSION,
+            minor: proto::SCHEMA_MINOR,
             seq: self.seq,
+            gps_week: week,
             t_gps_s: t_gps,
-            t_host_ns: t_ns,
+            t_tai_ns: t_tai,
+            t_host_ns: self.cfg.host_origin.monotonic_ns.saturating_add(t_ns),
+            t_host_unix_ns: self.cfg.host_origin.realtime_ns.saturating_add(t_ns),
             lat_deg: nav.pos.lat_rad.to_degrees(),
             lon_deg: nav.pos.lon_rad.to_degrees(),
             alt_m: nav.pos.alt_m,
@@ -510,7 +570,11 @@ impl Fuser {
             std_pos_ned_m: sol.std_pos_ned_m.map(|v| v as f32).into(),
             std_vel_ned_mps: sol.std_v_n_mps.map(|v| v as f32).into(),
             std_euler_rad: sol.std_euler_rad.map(|v| v as f32).into(),
-            mode: wire_mode(sol.mode),
+            mode: if long_gap || self.imu_backlog_s > STALE_POSE_S {
+                proto::Mode::Degraded
+            } else {
+                wire_mode(sol.mode)
+            },
         };
         out.push(Output::Pose(pose));
         out.push(Output::Heading(heading_of(&pose)));
@@ -535,6 +599,7 @@ impl Fuser {
         let gps_s = match f.gps_week {
             Some(w) => {
                 self.gps_week_rollovers = w;
+                self.week_known = true;
                 w as f64 * 604_800.0 + tow
             }
             None => self.gps_week_rollovers as f64 * 604_800.0 + tow,
@@ -586,10 +651,20 @@ impl Fuser {
                 self.last_pose = Some(p);
             }
         }
+        // Health once a period: the node ticks faster (10 Hz) so that a silent IMU shows within
+        // `imu_silent_s` + 0.1 s; recordings of 1 Hz ticks give health at every tick as before.
+        let elapsed = self
+            .last_health_ns
+            .map(|l| host_s(t_host_ns.saturating_sub(l)));
+        if elapsed.is_some_and(|e| e < 0.9 * HEALTH_PERIOD_S) {
+            return;
+        }
+        self.last_health_ns = Some(t_host_ns);
         out.push(Output::Health(self.health(t_host_ns)));
+        let per_s = elapsed.filter(|e| *e > 0.0).unwrap_or(1.0);
         for p in &mut self.ports {
             let frames = port_frames(&p.decoder);
-            p.rate_hz = frames.saturating_sub(p.frames_at_last_tick) as f32;
+            p.rate_hz = (frames.saturating_sub(p.frames_at_last_tick) as f64 / per_s) as f32;
             p.frames_at_last_tick = frames;
         }
     }
@@ -634,10 +709,13 @@ impl Fuser {
             ),
             None => ("none".into(), -1.0, 0),
         };
+        let noise = self.engine.noise_scales();
         proto::Health {
             schema: proto::SCHEMA_VERSION,
+            minor: proto::SCHEMA_MINOR,
             seq: self.health_seq,
-            t_host_ns,
+            t_host_ns: self.cfg.host_origin.monotonic_ns.saturating_add(t_host_ns),
+            t_host_unix_ns: self.cfg.host_origin.realtime_ns.saturating_add(t_host_ns),
             uptime_s: host_s(t_host_ns.saturating_sub(self.first_ns.unwrap_or(t_host_ns))),
             mode: self.last_pose.map(|p| p.mode).unwrap_or(proto::Mode::Align),
             ports,
@@ -659,6 +737,14 @@ impl Fuser {
             latency_p50_us: -1.0,
             latency_p99_us: -1.0,
             latency_max_us: -1.0,
+            fading: noise.fading as f32,
+            gnss_pos_noise_scale: noise.gnss_position as f32,
+            gnss_vel_noise_scale: noise.gnss_velocity as f32,
+            outliers: st.outliers,
+            divergences: st.divergences,
+            resets: st.resets,
+            reinits: st.reinits,
+            imu_gaps: st.imu_gaps,
         }
     }
 
@@ -676,9 +762,13 @@ impl Fuser {
 pub fn heading_of(p: &proto::Pose) -> proto::Heading {
     proto::Heading {
         schema: proto::SCHEMA_VERSION,
+        minor: proto::SCHEMA_MINOR,
         seq: p.seq,
+        gps_week: p.gps_week,
         t_gps_s: p.t_gps_s,
+        t_tai_ns: p.t_tai_ns,
         t_host_ns: p.t_host_ns,
+        t_host_unix_ns: p.t_host_unix_ns,
         yaw_rad: p.euler_rad[2],
         std_yaw_rad: p.std_euler_rad[2],
         mode: p.mode,

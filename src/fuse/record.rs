@@ -1,5 +1,5 @@
 //! The raw flight recording: every byte every port delivered, with its host arrival time, and the
-//! node's other inputs (port lost/restored, the 1 Hz tick), in the order the fuser consumed them — so
+//! node's other inputs (port lost/restored, the 10 Hz tick), in the order the fuser consumed them — so
 //! that replaying a recording through the fuser reproduces the live run bit for bit.
 //!
 //! File layout (little-endian):
@@ -44,6 +44,22 @@ pub struct RecordingHeader {
     pub navigation_toml: String,
     /// Sequence number of this file in a rotated recording.
     pub part: u32,
+    /// The host's `CLOCK_MONOTONIC` and `CLOCK_REALTIME` [ns] at the records' time 0 (absent from
+    /// recordings made before navfuse 0.2: 0), so that a replay stamps its poses as the live run.
+    #[serde(default)]
+    pub host_monotonic_origin_ns: u64,
+    #[serde(default)]
+    pub host_realtime_origin_ns: u64,
+}
+
+impl RecordingHeader {
+    /// The host clocks at the records' time 0.
+    pub fn host_origin(&self) -> crate::fuse::fuser::HostOrigin {
+        crate::fuse::fuser::HostOrigin {
+            monotonic_ns: self.host_monotonic_origin_ns,
+            realtime_ns: self.host_realtime_origin_ns,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -287,6 +303,8 @@ mod tests {
             config_toml: String::new(),
             navigation_toml: String::new(),
             part: 0,
+            host_monotonic_origin_ns: 12_345_678_900,
+            host_realtime_origin_ns: 1_781_000_000_000_000_000,
         }
     }
 

@@ -15,6 +15,7 @@
 use super::clock::{HostClock, utc_now_rfc3339};
 use super::recorder::Recorder;
 use super::serial::{self, PortTask};
+use crate::fuse::fuser::HostOrigin;
 use crate::fuse::record::{PortInfo, Record, RecordingHeader};
 use crate::fuse::{Fuser, Input, Output};
 use crate::node_config::LoadedNode;
@@ -123,7 +124,7 @@ impl NodeMsg {
 }
 
 /// The recording header of a node configuration.
-pub fn recording_header(cfg: &LoadedNode) -> RecordingHeader {
+pub fn recording_header(cfg: &LoadedNode, origin: HostOrigin) -> RecordingHeader {
     RecordingHeader {
         node: cfg.node.node.name.clone(),
         navfuse_version: env!("CARGO_PKG_VERSION").into(),
@@ -142,6 +143,8 @@ pub fn recording_header(cfg: &LoadedNode) -> RecordingHeader {
         config_toml: cfg.node_toml.clone(),
         navigation_toml: cfg.navigation_toml.clone(),
         part: 0,
+        host_monotonic_origin_ns: origin.monotonic_ns,
+        host_realtime_origin_ns: origin.realtime_ns,
     }
 }
 
@@ -209,7 +212,8 @@ fn cancel_on_panic(cancel: CancellationToken) {
 /// Runs the node until Ctrl-C or SIGTERM.
 pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
     let clock = HostClock::new();
-    let fcfg = cfg.fuser_config()?;
+    let mut fcfg = cfg.fuser_config()?;
+    fcfg.host_origin = clock.host_origin();
     let name = cfg.node.node.name.clone();
 
     let cancel = CancellationToken::new();
@@ -238,7 +242,7 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
         let mut rec = Recorder::create(
             &dir,
             &stem,
-            recording_header(&cfg),
+            recording_header(&cfg, clock.host_origin()),
             (cfg.node.record.rotate_mb * 1e6) as u64,
         )?;
         tracing::info!("recording to {}", rec.files[0].display());
@@ -320,12 +324,12 @@ pub async fn run(cfg: LoadedNode, opts: RunOptions) -> anyhow::Result<()> {
         };
         tracker.spawn(serial::run(task, tx.clone(), clock, cancel.clone()));
     }
-    // The 1 Hz tick.
+    // The tick (10 Hz): a silent IMU shows within 0.1 s of `imu_silent_s`; health at 1 Hz.
     {
         let tx = tx.clone();
         let cancel = cancel.clone();
         tracker.spawn(async move {
-            let mut iv = tokio::time::interval(Duration::from_secs(1));
+            let mut iv = tokio::time::interval(Duration::from_millis(100));
             loop {
                 tokio::select! {
                     _ = cancel.cancelled() => return,
@@ -562,6 +566,7 @@ async fn publish(
                 };
                 let st = proto::Status {
                     schema: proto::SCHEMA_VERSION,
+                    minor: proto::SCHEMA_MINOR,
                     node: name.to_string(),
                     version: env!("CARGO_PKG_VERSION").into(),
                     config: summary.clone(),

@@ -34,6 +34,13 @@ impl ImuIncrement {
         }
     }
 
+    /// Magnitudes no IMU on an aircraft can produce (100 g, 50 rad/s) mark a corrupt sample.
+    pub fn is_plausible(&self) -> bool {
+        self.is_finite()
+            && self.dvel_b.norm() <= 1000.0 * self.dt_s
+            && self.dtheta_b.norm() <= 50.0 * self.dt_s
+    }
+
     pub fn is_finite(&self) -> bool {
         self.t_s.is_finite()
             && self.dt_s.is_finite()

@@ -670,9 +670,21 @@ fn ubx_fix(p: &ubx::NavPvt, week: Option<i64>) -> DecodedFix {
         ..Default::default()
     };
     if p.valid_date() && p.valid_time() {
-        f.utc = Some(ubx_utc(
-            p.year, p.month, p.day, p.hour, p.min, p.sec, p.nano_ns,
-        ));
+        let utc = ubx_utc(p.year, p.month, p.day, p.hour, p.min, p.sec, p.nano_ns);
+        f.utc = Some(utc);
+        if f.gps_week.is_none() {
+            // NAV-PVT has no week but a valid UTC date: the week of that date, on the side of a
+            // rollover that the iTOW is on.
+            let (w, sow) = utc.to_gps(leap_seconds_at(&utc.date));
+            let itow = p.itow_ms as f64 / 1000.0;
+            f.gps_week = Some(if sow - itow > 302_400.0 {
+                w + 1
+            } else if itow - sow > 302_400.0 {
+                w - 1
+            } else {
+                w
+            });
+        }
     }
     f.quality = if !fix_ok {
         Quality::NoFix

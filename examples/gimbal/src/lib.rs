@@ -137,7 +137,7 @@ pub async fn follow(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use navfuse_proto::SCHEMA_VERSION;
+    use navfuse_proto::{SCHEMA_MINOR, SCHEMA_VERSION};
 
     pub fn pose_at(lat: f64, lon: f64, alt: f64, rpy_deg: [f64; 3], mode: Mode) -> Pose {
         let [r, p, y] = rpy_deg.map(f64::to_radians);
@@ -152,9 +152,13 @@ mod tests {
         ];
         Pose {
             schema: SCHEMA_VERSION,
+            minor: SCHEMA_MINOR,
             seq: 0,
+            gps_week: 0,
             t_gps_s: 0.0,
+            t_tai_ns: 0,
             t_host_ns: 0,
+            t_host_unix_ns: 0,
             lat_deg: lat,
             lon_deg: lon,
             alt_m: alt,

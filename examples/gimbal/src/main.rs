@@ -3,24 +3,27 @@
 //!
 //!   navfuse-gimbal --connect tcp/127.0.0.1:7447 --node navfuse --target 39.89,32.79,1000
 //!
-//! Without --connect it is a Zenoh peer that finds the node by multicast scouting.
+//! Without --connect it is a Zenoh peer that finds the node by multicast scouting. A node secured
+//! with config/zenoh-secure.json5 is reached with `--zenoh-config zenoh-subscriber-secure.json5`.
 
 use navfuse_gimbal_example::{Hold, Target, follow};
 use std::time::{Duration, Instant};
 
 struct Args {
     connect: Vec<String>,
+    zenoh_config: Option<String>,
     node: String,
     target: Target,
     max_std_yaw_deg: f32,
     count: u64,
 }
 
-const USAGE: &str = "usage: navfuse-gimbal --target LAT,LON,ALT [--connect ENDPOINT]… [--node NAME] [--max-std-yaw-deg 2] [--count N]";
+const USAGE: &str = "usage: navfuse-gimbal --target LAT,LON,ALT [--connect ENDPOINT]… [--zenoh-config FILE.json5] [--node NAME] [--max-std-yaw-deg 2] [--count N]";
 
 fn parse() -> Result<Args, String> {
     let mut a = Args {
         connect: Vec::new(),
+        zenoh_config: None,
         node: "navfuse".into(),
         target: Target {
             lat_deg: f64::NAN,
@@ -38,6 +41,7 @@ fn parse() -> Result<Args, String> {
         };
         match k.as_str() {
             "--connect" => a.connect.push(v()?),
+            "--zenoh-config" => a.zenoh_config = Some(v()?),
             "--node" => a.node = v()?,
             "--target" => {
                 let s = v()?;
@@ -74,7 +78,10 @@ fn parse() -> Result<Args, String> {
     Ok(a)
 }
 
-fn zenoh_config(connect: &[String]) -> Result<zenoh::Config, String> {
+fn zenoh_config(file: Option<&str>, connect: &[String]) -> Result<zenoh::Config, String> {
+    if let Some(f) = file {
+        return zenoh::Config::from_file(f).map_err(|e| format!("{f}: {e}"));
+    }
     let mut c = zenoh::Config::default();
     if !connect.is_empty() {
         let list = format!(
@@ -102,7 +109,7 @@ async fn main() -> std::process::ExitCode {
             return std::process::ExitCode::from(2);
         }
     };
-    let session = match zenoh_config(&args.connect) {
+    let session = match zenoh_config(args.zenoh_config.as_deref(), &args.connect) {
         Ok(c) => match zenoh::open(c).await {
             Ok(s) => s,
             Err(e) => {

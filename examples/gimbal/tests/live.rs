@@ -2,16 +2,20 @@
 //! navfuse-proto reach `follow`, which turns them into gimbal commands.
 
 use navfuse_gimbal_example::{Hold, Target, follow};
-use navfuse_proto::{Mode, Pose, SCHEMA_VERSION, Versioned, keys};
+use navfuse_proto::{Mode, Pose, SCHEMA_MINOR, SCHEMA_VERSION, Versioned, keys};
 use std::time::Duration;
 
 fn pose(seq: u64, yaw_deg: f64, mode: Mode) -> Pose {
     let h = yaw_deg.to_radians() / 2.0;
     Pose {
         schema: SCHEMA_VERSION,
+        minor: SCHEMA_MINOR,
         seq,
+        gps_week: 2400,
         t_gps_s: seq as f64 * 0.005,
+        t_tai_ns: navfuse_proto::tai_ns_of_gps(2400, seq as f64 * 0.005),
         t_host_ns: seq,
+        t_host_unix_ns: seq,
         lat_deg: 47.0,
         lon_deg: 8.0,
         alt_m: 1000.0,

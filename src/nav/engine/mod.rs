@@ -46,6 +46,12 @@ enum Phase {
     Running(Filter),
 }
 
+/// A re-initialization at more than this speed [m/s] happened in flight.
+const RESTART_MOVING_MPS: f64 = 2.0;
+/// … and then starts in motion after this long [s]: enough specific force to average for a tilt
+/// guess, which the GNSS-aided alignment corrects from its wide σ.
+const RESTART_MOTION_WAIT_S: f64 = 3.0;
+
 /// The navigation engine.
 #[derive(Debug, Clone)]
 pub struct Engine {
@@ -78,6 +84,9 @@ pub struct Engine {
     init_t0: Option<f64>,
     /// The levelling was forced in motion: wide tilt σ.
     motion_start: bool,
+    /// Re-initialized while navigating above [`RESTART_MOVING_MPS`]: start in motion after
+    /// [`RESTART_MOTION_WAIT_S`] instead of waiting `motion_start_after_s` for stillness.
+    restart_in_motion: bool,
     /// The gyro bias σ per axis after levelling (the axes whose stationary mean beat the spec) [rad/s].
     levelled_bias_sigma: Option<Vector3<f64>>,
     /// The mean specific force since (re)initialization, for a start in motion.
@@ -119,6 +128,7 @@ impl Engine {
             base_model: ProcessModel::from_spec(&cfg.imu),
             degraded_until_fix: false,
             init_t0: None,
+            restart_in_motion: false,
             motion_start: false,
             levelled_bias_sigma: None,
             motion_lev: Leveller::default(),
@@ -241,8 +251,7 @@ impl Engine {
                 self.coast_scale(&mut inc, gap);
             }
         }
-        // Magnitudes no IMU on an aircraft can produce (100 g, 50 rad/s) are corrupt samples.
-        if inc.dvel_b.norm() > 1000.0 * inc.dt_s || inc.dtheta_b.norm() > 50.0 * inc.dt_s {
+        if !inc.is_plausible() {
             self.stats.imu_rejected += 1;
             return None;
         }
@@ -299,6 +308,11 @@ impl Engine {
     /// last GNSS position (for levelling).
     fn reinitialize(&mut self) {
         self.stats.reinits += 1;
+        // Navigating and moving when the time line broke: still in flight, most likely. No
+        // stillness will come to level on, so the start in motion need not wait for it.
+        self.restart_in_motion = self
+            .filter()
+            .is_some_and(|f| f.nav().v_n.norm() > RESTART_MOVING_MPS);
         self.phase = Phase::Levelling(Leveller::default());
         self.t_s = None;
         self.pending.clear();
@@ -365,8 +379,12 @@ impl Engine {
                 // No stillness for long: the aircraft is flying (or the rotors turn). The mean specific
                 // force since the start is the tilt's best guess (accelerations average out); the
                 // GNSS-aided alignment corrects it from a wide σ.
-                let in_motion = lev.sum_t < self.cfg.init.level_time_s
-                    && inc.t_s - t0 >= self.cfg.init.motion_start_after_s;
+                let wait_s = if self.restart_in_motion {
+                    RESTART_MOTION_WAIT_S.min(self.cfg.init.motion_start_after_s)
+                } else {
+                    self.cfg.init.motion_start_after_s
+                };
+                let in_motion = lev.sum_t < self.cfg.init.level_time_s && inc.t_s - t0 >= wait_s;
                 if lev.sum_t >= self.cfg.init.level_time_s || in_motion {
                     if in_motion {
                         *lev = std::mem::take(&mut self.motion_lev);
