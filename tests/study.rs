@@ -200,6 +200,75 @@ fn the_seed_grid_preset_covers_the_seed_design() {
 }
 
 #[test]
+fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells_stay_clean() {
+    use navfuse::eval::study::RunId;
+    use navfuse::sim::errors::ImuErrorModel;
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
+    let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let plan = study.plan().unwrap();
+    assert_eq!(plan.cases.len(), 35);
+    assert_eq!(plan.n_runs(), 35 * 31);
+    let case = |g: &str, v: &str| {
+        plan.cases
+            .iter()
+            .position(|c| c.group == g && c.value == v)
+            .unwrap_or_else(|| panic!("{g} {v}"))
+    };
+    // ×10 white noise: the sensor's ARW is ten times the filter's, its biases the same.
+    let c = &plan.cases[case("white-noise", "10.0")].setup;
+    let ImuErrorModel::Physical(sim) = c.sim_imu else {
+        panic!()
+    };
+    assert!((sim.gyro_arw[0] / c.filter_imu.gyro_arw[0] - 10.0).abs() < 1e-9);
+    assert_eq!(sim.gyro_bias, c.filter_imu.gyro_bias);
+    // No IMU spec: the filter gets navfuse's default; vibration: 3 m/s² and 3 °/s.
+    let c = &plan.cases[case("no-imu-spec", "")].setup;
+    assert_eq!(
+        c.filter_imu,
+        navfuse::nav::imu_spec::ImuSpec::mems_default()
+    );
+    let c = &plan.cases[case("vibration", "3.0")].setup;
+    assert_eq!(c.vibration.accel_rms_mps2, 3.0);
+    assert!((c.vibration.gyro_rms_radps.to_degrees() - 3.0).abs() < 1e-12);
+    // Cells the whole study measured clean (31 seeds: no diverged run, no confidently wrong
+    // epoch), on 4 seeds each here: ×0.1 and ×10 mismatches, 400 Hz, 5 Hz GNSS, the lever arm, no
+    // IMU spec at all.
+    for (g, v) in [
+        ("white-noise", "10.0"),
+        ("bias-instability", "10.0"),
+        ("turn-on-bias", "10.0"),
+        ("all-together", "0.1"),
+        ("imu-rate", "400.0"),
+        ("gnss-rate-latency", "gnss.latency_s=0.0;gnss.rate_hz=5.0"),
+        ("lever-arm-1.5m", ""),
+        ("no-imu-spec", ""),
+    ] {
+        let k = case(g, v);
+        let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
+        for seed in 1..=4 {
+            let r = plan.run(
+                RunId {
+                    index: 0,
+                    case: k,
+                    method: 0,
+                    seed,
+                },
+                &traj,
+                0.0,
+            );
+            let s = &r.score;
+            assert!(!s.diverged, "{g} {v} seed {seed}: {}", s.diverged_reason);
+            assert_eq!(s.false_confidence_epochs, 0, "{g} {v} seed {seed}");
+            assert!(
+                s.t_converged_s.is_some_and(|t| t < 80.0),
+                "{g} {v} seed {seed}: {:?}",
+                s.t_converged_s
+            );
+        }
+    }
+}
+
+#[test]
 fn bad_study_files_are_clear_errors() {
     for (text, needle) in [
         (

@@ -31,10 +31,10 @@ use crate::nav::align::aligner::{AlignConfig, AlignMethod};
 use crate::nav::engine::{InitMethod, YawInit};
 use crate::nav::imu_spec::{ImuSpec, ImuSpecConfig, PerAxis, StateSpaceSpec};
 use crate::nav::rotation::wrap_pi;
-use crate::sim::errors::{ImuErrorModel, Stream, rng_for};
+use crate::sim::errors::{ImuErrorModel, Stream, Vibration, rng_for};
 use crate::sim::gnss::GnssSimConfig;
 use crate::sim::motion::Trajectory;
-use crate::sim::scenario::{Scenario, simulate};
+use crate::sim::scenario::{Scenario, simulate_vibrating};
 use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -170,6 +170,8 @@ pub struct RunSetup {
     pub gnss: GnssSimConfig,
     /// Fixed initial heading error [deg]; none: uniform in ±180° from the seed.
     pub heading_error_deg: Option<f64>,
+    /// Airframe vibration on the simulated IMU.
+    pub vibration: Vibration,
 }
 
 /// One run's identity.
@@ -262,6 +264,31 @@ struct Draft {
     sensor: Sensor,
     gnss: GnssSimConfig,
     heading_error_deg: Option<f64>,
+    /// The simulated sensor's white noise, bias instability and turn-on bias, as multiples of the
+    /// model's (the filter keeps the central model): the mismatch study's factors.
+    scale: [f64; 3],
+    vibration: Vibration,
+    /// The filter gets navfuse's default spec, as a user who gives no `[imu]` table.
+    filter_default: bool,
+}
+
+/// A physical sensor model with its error terms multiplied by `k` (white, instability, turn-on).
+fn scaled(model: ImuErrorModel, k: [f64; 3]) -> Result<ImuErrorModel, String> {
+    if k == [1.0; 3] {
+        return Ok(model);
+    }
+    let ImuErrorModel::Physical(mut m) = model else {
+        return Err("mismatch.* needs a physical IMU model, not the state-space one".into());
+    };
+    for v in m.gyro_arw.iter_mut().chain(m.accel_vrw.iter_mut()) {
+        *v *= k[0];
+    }
+    for b in [&mut m.gyro_bias, &mut m.accel_bias] {
+        b.gm_sigma *= k[1];
+        b.rw_density *= k[1];
+        b.initial_sigma *= k[2];
+    }
+    Ok(ImuErrorModel::Physical(m))
 }
 
 fn apply(d: &mut Draft, name: &str, v: &ParamValue) -> Result<(), StudyError> {
@@ -342,6 +369,40 @@ fn apply(d: &mut Draft, name: &str, v: &ParamValue) -> Result<(), StudyError> {
         "gnss.lever_arm_x_m" => d.gnss.lever_arm_b_m[0] = v.num(name)?,
         "gnss.lever_arm_y_m" => d.gnss.lever_arm_b_m[1] = v.num(name)?,
         "gnss.lever_arm_z_m" => d.gnss.lever_arm_b_m[2] = v.num(name)?,
+        "mismatch.white"
+        | "mismatch.bias_instability"
+        | "mismatch.turn_on_bias"
+        | "mismatch.all" => {
+            let k = v.num(name)?;
+            if !(k > 0.0 && k.is_finite()) {
+                return Err(perr("a positive factor"));
+            }
+            match name {
+                "mismatch.white" => d.scale[0] = k,
+                "mismatch.bias_instability" => d.scale[1] = k,
+                "mismatch.turn_on_bias" => d.scale[2] = k,
+                _ => d.scale = [k; 3],
+            }
+        }
+        "vibration.level" => {
+            // The pairing: x m/s² of specific force and x °/s of rate, RMS per axis.
+            let x = v.num(name)?;
+            d.vibration.accel_rms_mps2 = x;
+            d.vibration.gyro_rms_radps = x.to_radians();
+        }
+        "vibration.accel_rms_mps2" => d.vibration.accel_rms_mps2 = v.num(name)?,
+        "vibration.gyro_rms_dps" => d.vibration.gyro_rms_radps = v.num(name)?.to_radians(),
+        "vibration.band_low_hz" => d.vibration.band_hz[0] = v.num(name)?.max(0.1),
+        "vibration.band_high_hz" => d.vibration.band_hz[1] = v.num(name)?,
+        "gnss.gm_sigma_m" => d.gnss.gm_sigma_m = v.num(name)?,
+        "gnss.gm_tau_s" => d.gnss.gm_tau_s = v.num(name)?,
+        "filter.spec" => {
+            d.filter_default = match v {
+                ParamValue::Text(t) if t == "default" => true,
+                ParamValue::Text(t) if t == "study" => false,
+                _ => return Err(perr("\"default\" (navfuse's default spec) or \"study\"")),
+            }
+        }
         "init.heading_error_deg" => {
             d.heading_error_deg = match v {
                 ParamValue::Text(t) if t == "uniform" => None,
@@ -426,6 +487,9 @@ impl Study {
                     scenario,
                     sensor: Sensor::from_name(g.imu.as_deref())?,
                     heading_error_deg: None,
+                    scale: [1.0; 3],
+                    vibration: Vibration::default(),
+                    filter_default: false,
                 };
                 for (k, v) in &g.set {
                     apply(&mut base, k, v)?;
@@ -486,8 +550,10 @@ impl Study {
                     let sim_imu = d
                         .sensor
                         .model()
+                        .and_then(|m| scaled(m, d.scale))
                         .map_err(|e| StudyError::Param(param.clone(), e))?;
                     let filter_imu = match g.filter_model {
+                        _ if d.filter_default => ImuSpec::mems_default(),
                         FilterModel::Central => central_filter,
                         // A model the filter cannot represent (e.g. |A| > 1) keeps the central one.
                         FilterModel::Matched => d.sensor.filter_spec().unwrap_or(central_filter),
@@ -509,6 +575,7 @@ impl Study {
                             filter_imu,
                             gnss: d.gnss,
                             heading_error_deg: d.heading_error_deg,
+                            vibration: d.vibration,
                         },
                     });
                 }
@@ -570,7 +637,7 @@ impl Plan {
     pub fn run(&self, id: RunId, traj: &Trajectory, trace_interval_s: f64) -> RunResult {
         let case = &self.cases[id.case];
         let s = &case.setup;
-        let (imu, gnss) = simulate(traj, &s.sim_imu, &s.gnss, id.seed);
+        let (imu, gnss) = simulate_vibrating(traj, &s.sim_imu, &s.vibration, &s.gnss, id.seed);
         let mut r = rng_for(id.seed, Stream::Init);
         let uniform: f64 = Uniform::new(-180.0, 180.0)
             .expect("valid range")

@@ -24,6 +24,8 @@ pub enum Stream {
     Gnss = 2,
     Init = 3,
     Outliers = 4,
+    Vibration = 5,
+    GnssCorrelated = 6,
 }
 
 /// A seeded generator for `stream` of flight `seed`.
@@ -106,6 +108,73 @@ enum State {
 pub struct ImuCorruptor {
     state: State,
     rng: ChaCha8Rng,
+    vibration: Option<VibrationState>,
+}
+
+/// Vibration of the airframe (rotors, engine) as the IMU feels it: per axis a sum of sinusoids with
+/// random frequencies in a band and random phases, integrated exactly over each sample interval (so
+/// it aliases as a real sensor's does). Simulation only: the filter is not told.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Vibration {
+    /// RMS specific force per axis [m/s²] and angular rate per axis [rad/s].
+    pub accel_rms_mps2: f64,
+    pub gyro_rms_radps: f64,
+    /// Band [Hz].
+    pub band_hz: [f64; 2],
+}
+
+impl Default for Vibration {
+    /// None, in the rotor/engine band of 20–80 Hz once switched on.
+    fn default() -> Self {
+        Vibration {
+            accel_rms_mps2: 0.0,
+            gyro_rms_radps: 0.0,
+            band_hz: [20.0, 80.0],
+        }
+    }
+}
+
+/// Sinusoids per axis and sensor.
+const VIB_TONES: usize = 6;
+
+#[derive(Debug, Clone)]
+struct VibrationState {
+    /// Per sensor (gyro, accel), axis and tone: (amplitude, angular frequency [rad/s], phase).
+    tones: [[[(f64, f64, f64); VIB_TONES]; 3]; 2],
+}
+
+impl VibrationState {
+    fn new(v: &Vibration, r: &mut ChaCha8Rng) -> Self {
+        let mut u = |lo: f64, hi: f64| -> f64 {
+            let x: f64 = rand_distr::StandardUniform.sample(r);
+            lo + (hi - lo) * x
+        };
+        let mut tones = [[[(0.0, 0.0, 0.0); VIB_TONES]; 3]; 2];
+        for (s, rms) in [v.gyro_rms_radps, v.accel_rms_mps2].into_iter().enumerate() {
+            // N sinusoids of amplitude a have an RMS of a·√(N/2).
+            let a = rms * (2.0 / VIB_TONES as f64).sqrt();
+            for axis in tones[s].iter_mut() {
+                for t in axis.iter_mut() {
+                    let f = u(v.band_hz[0], v.band_hz[1]);
+                    let ph = u(0.0, std::f64::consts::TAU);
+                    *t = (a, std::f64::consts::TAU * f, ph);
+                }
+            }
+        }
+        VibrationState { tones }
+    }
+
+    /// The integral over (t − dt, t] per axis of the gyro (0) or accelerometer (1) vibration.
+    fn increment(&self, sensor: usize, t: f64, dt: f64) -> Vector3<f64> {
+        let mut out = Vector3::zeros();
+        for (i, axis) in self.tones[sensor].iter().enumerate() {
+            out[i] = axis
+                .iter()
+                .map(|&(a, w, ph)| a / w * ((w * (t - dt) + ph).cos() - (w * t + ph).cos()))
+                .sum();
+        }
+        out
+    }
 }
 
 /// The true sensor errors at one sample, for analysis.
@@ -132,7 +201,20 @@ impl ImuCorruptor {
                 x_accel: gauss3(&mut rng) * ss.accel.sp,
             },
         };
-        ImuCorruptor { state, rng }
+        ImuCorruptor {
+            state,
+            rng,
+            vibration: None,
+        }
+    }
+
+    /// Adds airframe vibration (its own random stream: the other errors stay as they were).
+    pub fn with_vibration(mut self, v: &Vibration, seed: u64) -> Self {
+        if (v.accel_rms_mps2 > 0.0 || v.gyro_rms_radps > 0.0) && v.band_hz[0] > 0.0 {
+            let mut r = rng_for(seed, Stream::Vibration);
+            self.vibration = Some(VibrationState::new(v, &mut r));
+        }
+        self
     }
 
     /// The current true bias (rate units), before the next sample.
@@ -159,6 +241,15 @@ impl ImuCorruptor {
 
     /// The measured increment for an error-free one.
     pub fn corrupt(&mut self, ideal: &ImuIncrement) -> ImuIncrement {
+        let mut out = self.corrupt_sensor(ideal);
+        if let Some(v) = &self.vibration {
+            out.dtheta_b += v.increment(0, ideal.t_s, ideal.dt_s);
+            out.dvel_b += v.increment(1, ideal.t_s, ideal.dt_s);
+        }
+        out
+    }
+
+    fn corrupt_sensor(&mut self, ideal: &ImuIncrement) -> ImuIncrement {
         let dt = ideal.dt_s;
         let r = &mut self.rng;
         match &mut self.state {
@@ -248,5 +339,47 @@ mod tests {
         // σ² of an increment = ARW²·dt.
         let expect = 1e-6 * 0.01;
         assert!((var / expect - 1.0).abs() < 0.05, "{var} vs {expect}");
+    }
+}
+
+#[cfg(test)]
+mod vibration_tests {
+    use super::*;
+
+    #[test]
+    fn vibration_has_its_rms_and_a_seed_of_its_own() {
+        // A perfect IMU at rest, 1 kHz, with 2 m/s² and 2 °/s RMS of 20–80 Hz vibration.
+        let v = Vibration {
+            accel_rms_mps2: 2.0,
+            gyro_rms_radps: 2f64.to_radians(),
+            band_hz: [20.0, 80.0],
+        };
+        let ideal = |k: usize| ImuIncrement {
+            t_s: (k + 1) as f64 * 1e-3,
+            dt_s: 1e-3,
+            dtheta_b: Vector3::zeros(),
+            dvel_b: Vector3::zeros(),
+        };
+        let model = ImuErrorModel::Physical(ImuSpec::perfect());
+        let mut c = ImuCorruptor::new(&model, 3).with_vibration(&v, 3);
+        let n = 20_000;
+        let (mut sa, mut sg) = (0.0, 0.0);
+        for k in 0..n {
+            let o = c.corrupt(&ideal(k));
+            sa += (o.dvel_b / o.dt_s).norm_squared();
+            sg += (o.dtheta_b / o.dt_s).norm_squared();
+        }
+        // RMS per axis; the mean over 1 ms lowers it by sinc(f·dt) ≤ 1 % in this band (measured
+        // 1.967 m/s², 1.991 °/s: 6 tones per axis, finite sums).
+        let rms_a = (sa / (3 * n) as f64).sqrt();
+        let rms_g = (sg / (3 * n) as f64).sqrt().to_degrees();
+        println!("RMS {rms_a:.4} m/s², {rms_g:.4} °/s");
+        assert!((rms_a - 2.0).abs() < 0.06, "{rms_a}");
+        assert!((rms_g - 2.0).abs() < 0.06, "{rms_g}");
+        // Without vibration the same seed gives the same sensor errors as before it existed.
+        let mut a = ImuCorruptor::new(&ImuErrorModel::Physical(ImuSpec::mems_mid_grade()), 5);
+        let mut b = ImuCorruptor::new(&ImuErrorModel::Physical(ImuSpec::mems_mid_grade()), 5)
+            .with_vibration(&Vibration::default(), 5);
+        assert_eq!(a.corrupt(&ideal(0)), b.corrupt(&ideal(0)));
     }
 }

@@ -36,6 +36,17 @@ pub struct GnssSimConfig {
     pub outlier_size_m: f64,
     /// First fix after this long from the start [s].
     pub first_fix_s: f64,
+    /// Time-correlated position error on top of the white noise (multipath, atmosphere): a
+    /// first-order Gauss–Markov process per axis N, E, D with this σ [m] and correlation time [s].
+    /// Not in the reported σ: a filter must find it (0: none).
+    #[serde(default)]
+    pub gm_sigma_m: f64,
+    #[serde(default = "default_gm_tau_s")]
+    pub gm_tau_s: f64,
+}
+
+fn default_gm_tau_s() -> f64 {
+    60.0
 }
 
 impl Default for GnssSimConfig {
@@ -54,6 +65,8 @@ impl Default for GnssSimConfig {
             outlier_probability: 0.0,
             outlier_size_m: 50.0,
             first_fix_s: 0.0,
+            gm_sigma_m: 0.0,
+            gm_tau_s: default_gm_tau_s(),
         }
     }
 }
@@ -102,6 +115,10 @@ pub fn generate(traj: &Trajectory, cfg: &GnssSimConfig, seed: u64) -> Vec<GnssFi
     let sp = Vector3::from(cfg.std_pos_ned_m);
     let sv = Vector3::from(cfg.std_vel_ned_mps);
     let period = 1.0 / cfg.rate_hz;
+    // Its own stream: switching the correlated error on leaves the white noise as it was.
+    let mut gm_rng = rng_for(seed, Stream::GnssCorrelated);
+    let gm_a = (-period / cfg.gm_tau_s.max(1e-9)).exp();
+    let mut gm = gauss3(&mut gm_rng) * cfg.gm_sigma_m;
     let mut fixes = Vec::new();
     let mut k: u64 = 0;
     loop {
@@ -111,7 +128,10 @@ pub fn generate(traj: &Trajectory, cfg: &GnssSimConfig, seed: u64) -> Vec<GnssFi
             break;
         }
         // Draw the noise for every epoch, used or not, so that outages do not shift the noise sequence.
-        let n_pos = gauss3(&mut rng).component_mul(&sp);
+        let n_pos = gauss3(&mut rng).component_mul(&sp) + gm;
+        if cfg.gm_sigma_m > 0.0 {
+            gm = gm * gm_a + gauss3(&mut gm_rng) * (cfg.gm_sigma_m * (1.0 - gm_a * gm_a).sqrt());
+        }
         let n_vel = gauss3(&mut rng).component_mul(&sv);
         let u: f64 = StandardUniform.sample(&mut out_rng);
         let ang = gauss(&mut out_rng);
@@ -155,4 +175,48 @@ pub fn generate(traj: &Trajectory, cfg: &GnssSimConfig, seed: u64) -> Vec<GnssFi
         });
     }
     fixes
+}
+
+#[cfg(test)]
+mod correlated_error_tests {
+    use super::*;
+    use crate::sim::scenario::Scenario;
+
+    #[test]
+    fn the_correlated_position_error_has_its_sigma_and_correlation_time() {
+        let mut sc = Scenario::builtin("s-turns").unwrap();
+        sc.imu_rate_hz = 10.0;
+        let traj = sc.trajectory().unwrap();
+        let white = GnssSimConfig {
+            rate_hz: 1.0,
+            std_pos_ned_m: [0.0; 3],
+            ..GnssSimConfig::default()
+        };
+        let gm = GnssSimConfig {
+            gm_sigma_m: 1.0,
+            gm_tau_s: 60.0,
+            ..white.clone()
+        };
+        // North error of the correlated runs against the error-free one, over 20 seeds.
+        let a = generate(&traj, &white, 7);
+        let (mut s2, mut s11, mut n) = (0.0, 0.0, 0.0);
+        for seed in 0..20 {
+            let b = generate(&traj, &gm, seed);
+            let e: Vec<f64> = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| (y.pos.unwrap().lat_rad - x.pos.unwrap().lat_rad) * 6_378_137.0)
+                .collect();
+            s2 += e.iter().map(|v| v * v).sum::<f64>();
+            s11 += e.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+            n += e.len() as f64;
+        }
+        let sigma = (s2 / n).sqrt();
+        let lag1 = s11 / s2;
+        println!("σ {sigma:.3} m, lag-1 {lag1:.4}");
+        // σ 1 m and the one-second correlation exp(−1/60) = 0.983 (each 314 s flight holds only a
+        // few correlation times: the sample values are loose; measured 0.993 m, 0.9796).
+        assert!((sigma - 1.0).abs() < 0.1, "σ {sigma}");
+        assert!((lag1 - 0.98).abs() < 0.006, "lag-1 {lag1}");
+    }
 }

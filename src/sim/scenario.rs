@@ -1,7 +1,7 @@
 //! Scenario files (`config/scenarios/*.toml`): a motion table, the start, and the sensor errors to simulate.
 //! The built-in scenarios are those files, embedded in the binary.
 
-use super::errors::{ImuCorruptor, ImuErrorModel};
+use super::errors::{ImuCorruptor, ImuErrorModel, Vibration};
 use super::gnss::{self, GnssSimConfig};
 use super::motion::{self, MotionError, MotionSetup, Segment, Trajectory};
 use crate::nav::gnss::GnssFix;
@@ -225,7 +225,18 @@ pub fn simulate(
     gnss_cfg: &GnssSimConfig,
     seed: u64,
 ) -> (Vec<ImuIncrement>, Vec<GnssFix>) {
-    let mut c = ImuCorruptor::new(imu_model, seed);
+    simulate_vibrating(traj, imu_model, &Vibration::default(), gnss_cfg, seed)
+}
+
+/// [`simulate`] with airframe vibration on the IMU.
+pub fn simulate_vibrating(
+    traj: &Trajectory,
+    imu_model: &ImuErrorModel,
+    vibration: &Vibration,
+    gnss_cfg: &GnssSimConfig,
+    seed: u64,
+) -> (Vec<ImuIncrement>, Vec<GnssFix>) {
+    let mut c = ImuCorruptor::new(imu_model, seed).with_vibration(vibration, seed);
     let imu = traj.imu.iter().map(|i| c.corrupt(i)).collect();
     let fixes = gnss::generate(traj, gnss_cfg, seed);
     (imu, fixes)
