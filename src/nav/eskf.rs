@@ -535,7 +535,36 @@ impl<const N: usize> Eskf<N> {
             floor(idx::SG, fl.scale);
             floor(idx::SA, fl.scale);
         }
+        self.apply_ceilings();
         self.refresh_std();
+    }
+
+    /// Caps each variance at what no aircraft state can be uncertain beyond (10 km, 300 m/s, 5 rad
+    /// of attitude, 10 °/s and 1 g of bias, a scale error of 1), scaling its row and column alike
+    /// (P ← D·P·D, still positive definite). Repeated fading or divergence inflation could otherwise
+    /// grow P without bound until the corrections overflow to non-finite states.
+    fn apply_ceilings(&mut self) {
+        let mut cap = |base: usize, max_var: f64| {
+            for i in base..base + 3 {
+                let v = self.p[(i, i)];
+                if v > max_var {
+                    let d = (max_var / v).sqrt();
+                    for j in 0..N {
+                        self.p[(i, j)] *= d;
+                        self.p[(j, i)] *= d;
+                    }
+                }
+            }
+        };
+        cap(idx::POS, 1e8);
+        cap(idx::VEL, 9e4);
+        cap(idx::ATT, 25.0);
+        cap(idx::BG, 10f64.to_radians().powi(2));
+        cap(idx::BA, 96.2);
+        if Self::HAS_SCALE {
+            cap(idx::SG, 1.0);
+            cap(idx::SA, 1.0);
+        }
     }
 
     /// Antenna position predicted from the state, and its Jacobian w.r.t. the error state.
@@ -1141,6 +1170,30 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn repeated_inflation_is_capped_and_keeps_the_covariance_positive_definite() {
+        // A hundred fading steps of ×100 (what a run with a wrong time stamp asked for): P stops at
+        // the ceilings instead of reaching 1e200 and overflowing the corrections.
+        let mut f = filter::<15>();
+        for _ in 0..100 {
+            f.inflate_covariance(100.0);
+        }
+        f.flush_covariance();
+        let s = f.std();
+        assert!(
+            s.pos_ned_m.iter().all(|v| (*v - 1e4).abs() < 1e-6),
+            "{:?}",
+            s.pos_ned_m
+        );
+        assert!(
+            s.vel_ned_mps.iter().all(|v| (*v - 300.0).abs() < 1e-6),
+            "{:?}",
+            s.vel_ned_mps
+        );
+        assert!(s.euler_rad.iter().all(|v| v.is_finite()));
+        assert!(f.p.cholesky().is_some(), "still positive definite");
     }
 
     #[test]
