@@ -8,7 +8,6 @@ mod common;
 use common::*;
 use navfuse::io::pty::FakePort;
 use navfuse_proto::{self as proto, Versioned};
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -316,18 +315,7 @@ fn a_node_started_before_its_zenoh_peer_records_and_publishes_once_it_appears() 
 
 /// A peer that listens on `port` (as a router would) and subscribes to the node.
 fn listen_and_subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let got = Arc::new(Mutex::new(Received {
-        poses: BTreeMap::new(),
-        health: Vec::new(),
-    }));
-    let g = got.clone();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    rt.spawn(async move {
+    subscribe_with(async move {
         let z = navfuse::node_config::ZenohSection {
             config: String::new(),
             mode: "peer".into(),
@@ -335,25 +323,10 @@ fn listen_and_subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Run
             connect: vec![],
             scouting: false,
         };
-        let session = navfuse::io::zenoh_io::open(&z, Path::new("."))
+        navfuse::io::zenoh_io::open(&z, Path::new("."))
             .await
-            .unwrap();
-        let sub = session
-            .declare_subscriber("navfuse/e2e/pose")
-            .await
-            .unwrap();
-        ready_tx.send(()).unwrap();
-        while let Ok(s) = sub.recv_async().await {
-            let b = s.payload().to_bytes().to_vec();
-            if let Ok(p) = proto::Pose::decode(&b) {
-                g.lock().unwrap().poses.insert(p.seq, b);
-            }
-        }
-    });
-    ready_rx
-        .recv_timeout(Duration::from_secs(20))
-        .expect("peer up");
-    (got, rt)
+            .unwrap()
+    })
 }
 
 #[test]

@@ -163,6 +163,77 @@ fn rss_kib(pid: u32) -> Option<u64> {
         .and_then(|v| v.parse().ok())
 }
 
+/// A scratch directory (`pty/` inside) and a free loopback port, with a `node.toml` for a node
+/// `bench` reading `pty/imu` (navfuse frames, 200 Hz) and `pty/gnss`, listening on that port and
+/// recording into `record_dir` (empty: no recording); `node_extra` goes into its `[node]` table.
+pub(super) fn bench_node_setup(
+    tag: &str,
+    node_extra: &str,
+    record_dir: &str,
+) -> anyhow::Result<(std::path::PathBuf, u16)> {
+    let dir = std::env::temp_dir().join(format!("navfuse-bench-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("pty"))?;
+    let zport = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    std::fs::write(
+        dir.join("node.toml"),
+        format!(
+            "[node]\nname = \"bench\"\n{node_extra}[[port]]\nname = \"imu\"\npath = \"pty/imu\"\nkind = \"imu\"\nprotocol = \"navfuse\"\nrate_hz = 200.0\n[[port]]\nname = \"gnss\"\npath = \"pty/gnss\"\nkind = \"gnss\"\n[zenoh]\nscouting = false\nlisten = [\"tcp/127.0.0.1:{zport}\"]\n[record]\ndir = \"{record_dir}\"\n"
+        ),
+    )?;
+    Ok((dir, zport))
+}
+
+/// `navfuse run` (this executable) on the `node.toml` of [`bench_node_setup`], output discarded.
+pub(super) fn spawn_bench_node(dir: &std::path::Path) -> anyhow::Result<std::process::Child> {
+    Ok(std::process::Command::new(std::env::current_exe()?)
+        .args(["run", "--config"])
+        .arg(dir.join("node.toml"))
+        .current_dir(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()?)
+}
+
+/// A runtime with a Zenoh peer connected to the node on `zport` (retried until it listens) and
+/// subscribed to `key`: every sample (arrival instant, key, payload) goes to `on`. Returns once
+/// subscribed.
+pub(super) fn node_subscriber(
+    zport: u16,
+    key: &'static str,
+    mut on: impl FnMut(Instant, &str, &[u8]) + Send + 'static,
+) -> anyhow::Result<tokio::runtime::Runtime> {
+    use std::time::Duration;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    rt.spawn(async move {
+        let session = navfuse::io::zenoh_io::connect_peer(
+            &format!("tcp/127.0.0.1:{zport}"),
+            Duration::from_millis(100),
+        )
+        .await;
+        let Ok(sub) = session.declare_subscriber(key).await else {
+            return;
+        };
+        let _ = ready_tx.send(());
+        while let Ok(s) = sub.recv_async().await {
+            on(
+                Instant::now(),
+                s.key_expr().as_str(),
+                &s.payload().to_bytes(),
+            );
+        }
+    });
+    ready_rx
+        .recv_timeout(Duration::from_secs(30))
+        .map_err(|_| anyhow::anyhow!("no Zenoh session with the node"))?;
+    Ok(rt)
+}
+
 /// `navfuse bench node`: a 200 Hz IMU and a 10 Hz receiver written in real time into pseudo-terminals,
 /// a `navfuse run` child reading them, a Zenoh subscriber in this process. Latency: from the moment
 /// the last byte of an IMU frame was written to the moment the pose it produced arrived.
@@ -177,56 +248,20 @@ pub fn bench_node(seconds: f64) -> anyhow::Result<()> {
     let warmup = 5.0;
     let sc = survey_pattern(seconds + warmup + 2.0, 200.0)?;
     let f = sc.fly(1)?;
-    let dir = std::env::temp_dir().join(format!("navfuse-bench-node-{}", std::process::id()));
-    std::fs::create_dir_all(dir.join("pty"))?;
-    let zport = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    std::fs::write(
-        dir.join("node.toml"),
-        format!(
-            "[node]\nname = \"bench\"\n[[port]]\nname = \"imu\"\npath = \"pty/imu\"\nkind = \"imu\"\nprotocol = \"navfuse\"\nrate_hz = 200.0\n[[port]]\nname = \"gnss\"\npath = \"pty/gnss\"\nkind = \"gnss\"\n[zenoh]\nscouting = false\nlisten = [\"tcp/127.0.0.1:{zport}\"]\n[record]\ndir = \"\"\n"
-        ),
-    )?;
-    let mut child = std::process::Command::new(std::env::current_exe()?)
-        .args(["run", "--config"])
-        .arg(dir.join("node.toml"))
-        .current_dir(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()?;
+    let (dir, zport) = bench_node_setup("node", "", "")?;
+    let mut child = spawn_bench_node(&dir)?;
     let pid = child.id();
     let mut imu = FakePort::create(&dir.join("pty/imu"))?;
     let mut gnss = FakePort::create(&dir.join("pty/gnss"))?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
     let recv: Arc<Mutex<Vec<(Instant, f64)>>> = Arc::new(Mutex::new(Vec::with_capacity(20_000)));
     let r2 = recv.clone();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    rt.spawn(async move {
-        let session = navfuse::io::zenoh_io::connect_peer(
-            &format!("tcp/127.0.0.1:{zport}"),
-            Duration::from_millis(100),
-        )
-        .await;
-        let Ok(sub) = session.declare_subscriber("navfuse/bench/pose").await else {
-            return;
-        };
-        let _ = ready_tx.send(());
-        while let Ok(s) = sub.recv_async().await {
-            let t = Instant::now();
-            if let Ok(p) = navfuse_proto::Pose::decode(&s.payload().to_bytes()) {
-                if let Ok(mut v) = r2.lock() {
-                    v.push((t, p.t_gps_s));
-                }
+    let rt = node_subscriber(zport, "navfuse/bench/pose", move |t, _, b| {
+        if let Ok(p) = navfuse_proto::Pose::decode(b) {
+            if let Ok(mut v) = r2.lock() {
+                v.push((t, p.t_gps_s));
             }
         }
-    });
-    ready_rx
-        .recv_timeout(Duration::from_secs(30))
-        .map_err(|_| anyhow::anyhow!("no Zenoh session with the node"))?;
+    })?;
     std::thread::sleep(Duration::from_millis(500));
     let mut writes: Vec<Instant> = Vec::with_capacity(f.imu.len());
     let t0 = Instant::now();

@@ -179,62 +179,25 @@ pub fn bench_node_faults(quick: bool, json: Option<&std::path::Path>) -> anyhow:
     let (faults, end_s) = script(quick);
     let sc = survey_pattern(end_s + 5.0, 200.0)?;
     let f = sc.fly(1)?;
-    let dir = std::env::temp_dir().join(format!("navfuse-bench-faults-{}", std::process::id()));
-    std::fs::create_dir_all(dir.join("pty"))?;
-    let zport = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    std::fs::write(
-        dir.join("node.toml"),
-        format!(
-            "[node]\nname = \"bench\"\ngnss_latency_s = 0.05\n[[port]]\nname = \"imu\"\npath = \"pty/imu\"\nkind = \"imu\"\nprotocol = \"navfuse\"\nrate_hz = 200.0\n[[port]]\nname = \"gnss\"\npath = \"pty/gnss\"\nkind = \"gnss\"\n[zenoh]\nscouting = false\nlisten = [\"tcp/127.0.0.1:{zport}\"]\n[record]\ndir = \"rec\"\n"
-        ),
-    )?;
+    let (dir, zport) = super::bench::bench_node_setup("faults", "gnss_latency_s = 0.05\n", "rec")?;
     let mut imu = Some(FakePort::create(&dir.join("pty/imu"))?);
     let mut gnss = Some(FakePort::create(&dir.join("pty/gnss"))?);
-    let mut child = std::process::Command::new(std::env::current_exe()?)
-        .args(["run", "--config"])
-        .arg(dir.join("node.toml"))
-        .current_dir(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()?;
+    let mut child = super::bench::spawn_bench_node(&dir)?;
     let pid = child.id();
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
     let log = Arc::new(Mutex::new(Log::default()));
     let l2 = log.clone();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    rt.spawn(async move {
-        let session = navfuse::io::zenoh_io::connect_peer(
-            &format!("tcp/127.0.0.1:{zport}"),
-            Duration::from_millis(100),
-        )
-        .await;
-        let Ok(sub) = session.declare_subscriber("navfuse/bench/**").await else {
-            return;
-        };
-        let _ = ready_tx.send(());
-        while let Ok(s) = sub.recv_async().await {
-            let at = Instant::now();
-            let b = s.payload().to_bytes();
-            let Ok(mut g) = l2.lock() else { return };
-            if s.key_expr().as_str().ends_with("/pose") {
-                if let Ok(pose) = proto::Pose::decode(&b) {
-                    g.poses.push(Received { at, pose });
-                }
-            } else if s.key_expr().as_str().ends_with("/health") {
-                if let Ok(h) = proto::Health::decode(&b) {
-                    g.health.push((at, h));
-                }
+    let rt = super::bench::node_subscriber(zport, "navfuse/bench/**", move |at, key, b| {
+        let Ok(mut g) = l2.lock() else { return };
+        if key.ends_with("/pose") {
+            if let Ok(pose) = proto::Pose::decode(b) {
+                g.poses.push(Received { at, pose });
+            }
+        } else if key.ends_with("/health") {
+            if let Ok(h) = proto::Health::decode(b) {
+                g.health.push((at, h));
             }
         }
-    });
-    ready_rx
-        .recv_timeout(Duration::from_secs(30))
-        .map_err(|_| anyhow::anyhow!("no Zenoh session with the node"))?;
+    })?;
     std::thread::sleep(Duration::from_millis(500));
 
     let active = |t: f64, kind: fn(&Fault) -> bool| {

@@ -104,8 +104,23 @@ pub struct Received {
     pub health: Vec<proto::Health>,
 }
 
-/// Subscribes to the node's pose and health in a background runtime.
+/// Subscribes to the node's pose and health in a background runtime (the node may not listen yet:
+/// retried).
 pub fn subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
+    subscribe_with(async move {
+        navfuse::io::zenoh_io::connect_peer(
+            &format!("tcp/127.0.0.1:{port}"),
+            Duration::from_millis(200),
+        )
+        .await
+    })
+}
+
+/// Subscribes to the node's pose and health over the session `open` gives, in a background
+/// runtime; returns once subscribed.
+pub fn subscribe_with(
+    open: impl std::future::Future<Output = zenoh::Session> + Send + 'static,
+) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -118,12 +133,7 @@ pub fn subscribe(port: u16) -> (Arc<Mutex<Received>>, tokio::runtime::Runtime) {
     let g = got.clone();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     rt.spawn(async move {
-        // The node may not listen yet: retried.
-        let session = navfuse::io::zenoh_io::connect_peer(
-            &format!("tcp/127.0.0.1:{port}"),
-            Duration::from_millis(200),
-        )
-        .await;
+        let session = open.await;
         let sub = session.declare_subscriber("navfuse/e2e/**").await.unwrap();
         ready_tx.send(()).unwrap();
         while let Ok(s) = sub.recv_async().await {
