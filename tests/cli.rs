@@ -256,3 +256,85 @@ fn the_reports_csv_carries_the_adaptation_in_force() {
     assert!(lat.abs() < 0.01, "{lat}");
     assert!(v["velocity_time_offset_s"].as_f64().unwrap().abs() < 0.01);
 }
+
+#[test]
+fn imu_allan_finds_the_noise_of_a_static_record_and_writes_the_imu_table() {
+    // GIVEN one hour of a static IMU at 100 Hz with white noise of ARW 0.3 °/√h and VRW
+    // 0.1 m/s/√h (densities 8.73e-5 rad/√s and 1.67e-3 m/s/√s), Earth's gravity on z,
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (arw, vrw, dt): (f64, f64, f64) = (0.3f64.to_radians() / 60.0, 0.1 / 60.0, 0.01);
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let mut g = |s: f64| -> f64 {
+        let x: f64 = StandardNormal.sample(&mut r);
+        x * s / dt.sqrt()
+    };
+    let mut csv = String::from(
+        "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,acc_x_mps2,acc_y_mps2,acc_z_mps2\n",
+    );
+    for k in 0..360_000 {
+        let row = [g(arw), g(arw), g(arw), g(vrw), g(vrw), -9.81 + g(vrw)];
+        csv.push_str(&format!(
+            "{:.2},{:.9e},{:.9e},{:.9e},{:.9e},{:.9e},{:.9e}\n",
+            k as f64 * dt,
+            row[0],
+            row[1],
+            row[2],
+            row[3],
+            row[4],
+            row[5]
+        ));
+    }
+    std::fs::write(d.join("imu.csv"), csv).unwrap();
+    // WHEN `navfuse imu allan` reads it,
+    let o = navfuse(&[
+        "imu",
+        "allan",
+        "--imu",
+        &p(d, "imu.csv"),
+        "--out",
+        &p(d, "allan"),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    println!("{out}");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // THEN the [imu] table it writes has the random walks back within 1.5 % (measured: 0.2988–0.3007
+    // °/√h, 0.0996–0.1002 m/s/√h),
+    let t: toml::Table =
+        toml::from_str(&std::fs::read_to_string(d.join("allan/imu.toml")).unwrap()).unwrap();
+    let imu = t["imu"].as_table().unwrap();
+    for (key, want) in [
+        ("gyro_arw_deg_per_sqrt_h", 0.3),
+        ("accel_vrw_mps_per_sqrt_h", 0.1),
+    ] {
+        let v = imu[key].as_array().unwrap();
+        for x in v {
+            let x = x.as_float().unwrap();
+            assert!((x / want - 1.0).abs() < 0.015, "{key}: {x} vs {want}");
+        }
+    }
+    // white noise has no flat minimum nor a +½ slope: nothing is made up,
+    assert!(
+        !imu.contains_key("gyro_bias_instability_deg_per_h"),
+        "{imu:?}"
+    );
+    assert!(!imu.contains_key("gyro_bias_rw_deg_per_h_per_sqrt_h"));
+    // and the plot and the table are there; an empty stretch is a clear error.
+    assert!(
+        std::fs::read_to_string(d.join("allan/allan.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    assert!(
+        std::fs::read_to_string(d.join("allan/allan.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            > 15
+    );
+    let o = navfuse(&["imu", "allan", "--imu", &p(d, "imu.csv"), "--from", "5000"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("needs a long static record"));
+}

@@ -5,6 +5,7 @@ mod bench_faults;
 mod decode_cmd;
 mod eval_cmd;
 mod files;
+mod imu_cmd;
 mod node_cmd;
 mod replay_cmd;
 mod sim_cmd;
@@ -156,6 +157,11 @@ pub enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// IMU tools: `allan` (noise identification from a static record).
+    Imu {
+        #[command(subcommand)]
+        cmd: ImuCmd,
+    },
     /// Evaluations on simulated flights.
     Eval {
         #[command(subcommand)]
@@ -243,6 +249,26 @@ pub enum Cmd {
         /// With `--faults`: also write the table as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ImuCmd {
+    /// Overlapping Allan deviation per gyro and accelerometer axis over a static stretch (octave τ,
+    /// ±1σ), the noise terms read off it, and the `[imu]` table the filter reads (DIR/imu.toml).
+    Allan {
+        /// IMU log (the IMU CSV of FORMATS.md: rates or increments).
+        #[arg(long)]
+        imu: PathBuf,
+        /// The static stretch: from this time [s of the log] …
+        #[arg(long)]
+        from: Option<f64>,
+        /// … to this one.
+        #[arg(long)]
+        to: Option<f64>,
+        /// Write allan.csv, allan.svg and imu.toml here.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -423,6 +449,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             run,
         }),
         Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
+        Cmd::Imu {
+            cmd: ImuCmd::Allan { imu, from, to, out },
+        } => imu_cmd::allan(imu_cmd::AllanArgs { imu, from, to, out }),
         Cmd::Decode {
             file,
             protocol,

@@ -1,5 +1,6 @@
 //! Evaluation (pure): error metrics against truth, and running simulated flights through the engine.
 
+pub mod allan;
 pub mod compare;
 pub mod course;
 pub mod flight;

@@ -535,3 +535,100 @@ pub fn heading_runs_svg(title: &str, runs: &[Vec<(f64, f64)>]) -> Result<String,
     }
     Ok(svg)
 }
+
+/// Allan deviations against τ on log–log axes: one panel for the gyros [°/h], one for the
+/// accelerometers [mg], each axis a line with its ±1σ band; the identified random-walk
+/// line (slope −½) dashed over each.
+pub fn allan_svg(
+    points: &[super::allan::AllanPoint],
+    walk: &[Option<f64>; 6],
+) -> Result<String, PlotError> {
+    let mut svg = String::new();
+    if points.is_empty() {
+        return Err(PlotError("no Allan deviation to plot".into()));
+    }
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, 700)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let (top, bottom) = root.split_vertically(350);
+        let t0 = points.first().map(|p| p.tau_s).unwrap_or(1.0);
+        let t1 = points.last().map(|p| p.tau_s).unwrap_or(10.0).max(t0 * 2.0);
+        let to_unit = [3600f64.to_degrees(), 1e3 / 9.80665];
+        for (panel, area, unit, name) in [
+            (0usize, &top, "°/h", "gyro"),
+            (1usize, &bottom, "mg", "accelerometer"),
+        ] {
+            let k = to_unit[panel];
+            let vals: Vec<f64> = points
+                .iter()
+                .flat_map(|p| p.adev[3 * panel..3 * panel + 3].iter().map(|v| v * k))
+                .filter(|v| *v > 0.0 && v.is_finite())
+                .collect();
+            let lo = vals.iter().copied().fold(f64::INFINITY, f64::min) / 2.0;
+            let hi = vals.iter().copied().fold(0.0, f64::max) * 2.0;
+            if !(lo.is_finite() && hi > lo) {
+                continue;
+            }
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("Allan deviation, {name} [{unit}]"),
+                    ("sans-serif", 14),
+                )
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d((t0..t1).log_scale(), (lo..hi).log_scale())
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("τ [s]")
+                .y_desc(format!("σ(τ) [{unit}]"))
+                .label_style(("sans-serif", 10))
+                .draw()
+                .map_err(err)?;
+            for (a, axis) in ["x", "y", "z"].iter().enumerate() {
+                let ch = 3 * panel + a;
+                let color = Palette99::pick(a).to_rgba();
+                chart
+                    .draw_series(LineSeries::new(
+                        points.iter().map(|p| (p.tau_s, p.adev[ch] * k)),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(err)?
+                    .label(format!("{name} {axis}"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+                // The ±1σ band of the estimate, as two thin lines.
+                for sign in [-1.0, 1.0] {
+                    chart
+                        .draw_series(LineSeries::new(
+                            points.iter().map(|p| {
+                                let s = super::allan::fractional_sigma(p.blocks);
+                                (p.tau_s, (p.adev[ch] * k * (1.0 + sign * s)).max(lo))
+                            }),
+                            color.mix(0.3).stroke_width(1),
+                        ))
+                        .map_err(err)?;
+                }
+                if let Some(n) = walk[ch] {
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            [t0, t1].map(|t| (t, n / t.sqrt() * k)),
+                            4,
+                            4,
+                            color.mix(0.6).stroke_width(1),
+                        ))
+                        .map_err(err)?;
+                }
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 10))
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
