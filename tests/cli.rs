@@ -338,3 +338,94 @@ fn imu_allan_finds_the_noise_of_a_static_record_and_writes_the_imu_table() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("needs a long static record"));
 }
+
+/// Our overlapping Allan deviation against the Python `allantools` package (`oadev`) on the same
+/// log, at every τ up to the 256 samples where ours uses every sample (beyond it ours runs on
+/// decimated integrals, documented in src/eval/allan.rs). Optional tool: skipped with a message
+/// unless NAVFUSE_REQUIRE_OPTIONAL is set (.ci/run installs allantools).
+#[test]
+fn imu_allan_equals_allantools_oadev_where_both_use_every_sample() {
+    let has = Command::new("python3")
+        .args(["-c", "import allantools, numpy"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        let msg = "SKIPPED imu_allan_equals_allantools_oadev_where_both_use_every_sample: python3 with \
+                   allantools is not installed (pip install allantools; .ci/run installs it)";
+        assert!(
+            std::env::var_os("NAVFUSE_REQUIRE_OPTIONAL").is_none(),
+            "{msg}, and NAVFUSE_REQUIRE_OPTIONAL is set"
+        );
+        eprintln!("{msg}");
+        return;
+    }
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 20 000 samples at 100 Hz: white noise plus a random walk on gyro x.
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let mut csv = String::from(
+        "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,acc_x_mps2,acc_y_mps2,acc_z_mps2\n",
+    );
+    let mut rw = 0.0;
+    for k in 0..20_000 {
+        let w: f64 = StandardNormal.sample(&mut r);
+        let v: f64 = StandardNormal.sample(&mut r);
+        rw += 1e-5 * v;
+        csv.push_str(&format!(
+            "{:.2},{:.9e},0,0,0,0,-9.81\n",
+            k as f64 * 0.01,
+            1e-3 * w + rw
+        ));
+    }
+    std::fs::write(d.join("imu.csv"), csv).unwrap();
+    let o = navfuse(&[
+        "imu",
+        "allan",
+        "--imu",
+        &p(d, "imu.csv"),
+        "--out",
+        &p(d, "a"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Ours: τ and gyro x [°/h] → rad/s.
+    let to_rad = std::f64::consts::PI / 180.0 / 3600.0;
+    let ours: Vec<(f64, f64)> = std::fs::read_to_string(d.join("a/allan.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (f[0], f[1] * to_rad)
+        })
+        .filter(|(tau, _)| *tau <= 2.56 + 1e-9)
+        .collect();
+    assert_eq!(ours.len(), 9, "τ = 0.01 … 2.56 s");
+    // allantools on the same rates: a rate row holds until the next one, so the last row starts
+    // no interval (as the log reader builds increments).
+    let taus: Vec<String> = ours.iter().map(|(t, _)| format!("{t}")).collect();
+    let script = format!(
+        "import allantools, numpy\n\
+         d = numpy.loadtxt({:?}, delimiter=',', skiprows=1)[:-1, 1]\n\
+         t, a, e, n = allantools.oadev(d, rate=100.0, data_type='freq', taus=[{}])\n\
+         print(' '.join(repr(float(x)) for x in a))\n",
+        p(d, "imu.csv"),
+        taus.join(",")
+    );
+    let o = Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let theirs: Vec<f64> = String::from_utf8_lossy(&o.stdout)
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert_eq!(theirs.len(), ours.len());
+    for ((tau, a), b) in ours.iter().zip(&theirs) {
+        let rel = (a / b - 1.0).abs();
+        println!("τ {tau:6.2} s: ours {a:.12e}, allantools {b:.12e}, relative {rel:.1e}");
+        assert!(rel < 1e-9, "τ {tau}: {a} vs {b}");
+    }
+}

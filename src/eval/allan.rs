@@ -91,6 +91,11 @@ impl AllanStream {
             }
             m *= 2;
         }
+        // The integral starts at zero: x₀ is a point of the phase series like any other (N rate
+        // samples give N + 1 integrals and N + 1 − 2m terms, as the usual estimators count).
+        for l in full.iter_mut().chain(coarse.iter_mut()) {
+            l.push(&[0.0; 6]);
+        }
         AllanStream {
             dt_s,
             x: [0.0; 6],
