@@ -397,3 +397,107 @@ fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
         assert!(r.errors.horizontal_m.max < 0.2, "{cfg}");
     }
 }
+
+/// `navfuse calibrate` on one recording (with `base` as its starting config), returning the config it
+/// wrote and its table.
+fn calibrate_on(name: &str, base: Option<&str>, dir: &std::path::Path) -> (PathBuf, toml::Table) {
+    let d = flight_dir(name);
+    let out = dir.join(format!("{name}.toml"));
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"));
+    cmd.arg("calibrate")
+        .arg("--imu")
+        .arg(d.join("imu.csv"))
+        .arg("--gnss")
+        .arg(d.join("gnss.csv"))
+        .arg("--out")
+        .arg(&out)
+        .arg("--report")
+        .arg(dir.join(format!("{name}-report")));
+    if let Some(b) = base {
+        cmd.arg("--config")
+            .arg(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(b));
+    }
+    let o = cmd.output().unwrap();
+    println!("{}", String::from_utf8_lossy(&o.stdout));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir.join(format!("{name}-report/index.html")).is_file());
+    let t: toml::Table = toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    (out, t)
+}
+
+#[test]
+fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_hand_made_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, t) = calibrate_on(
+        "rtklibexplorer-drive-0708",
+        Some("config/flights/user/drive-installer.toml"),
+        dir.path(),
+    );
+    let imu_offset = t["timing"]["imu_offset_s"].as_float().unwrap();
+    let tov = t["gnss"]["velocity_time_offset_s"].as_float().unwrap();
+    // Measured: latency 0.256 ± 0.004 s (the hand procedure read 0.21–0.24 off the same correlation,
+    // the in-flight estimator, whose "up" is not frozen in turns, 0.245; the issue asks 0.225 ± 0.02:
+    // not met), velocity −0.1275 s.
+    println!("calibrated: imu_offset_s {imu_offset}, velocity_time_offset_s {tov}");
+    assert!(
+        (imu_offset + 0.256).abs() < 0.005,
+        "imu_offset_s {imu_offset}"
+    );
+    assert!((tov + 0.125).abs() < 0.01, "velocity_time_offset_s {tov}");
+    // The installer's values are kept.
+    assert_eq!(
+        t["mounting"]["imu_rpy_deg"].as_array().unwrap()[1].as_float(),
+        Some(-6.79)
+    );
+    let r = run_with(
+        "rtklibexplorer-drive-0708",
+        cfg.to_str().unwrap(),
+        Some("period=60,length=15,speed=3"),
+    );
+    let o = r.outages.unwrap();
+    // Measured: largest error inside the 8 windows mean 7.43 m, max 20.76 m (hand-made config 7.55 /
+    // 20.02 m, installer only 8.88 / 20.49 m); yaw − course median 0.35°, p95 1.03°; 0 resets.
+    println!(
+        "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
+        o.mean_max_inside_m,
+        o.max_max_inside_m,
+        r.course.median_abs_deg,
+        r.course.p95_abs_deg,
+        r.sum.engine.resets
+    );
+    assert_eq!(r.sum.non_finite_solutions, 0);
+    assert_eq!(r.sum.engine.resets, 0);
+    assert!(o.mean_max_inside_m < 8.0, "mean {}", o.mean_max_inside_m);
+    assert!(o.max_max_inside_m < 21.3, "max {}", o.max_max_inside_m);
+    assert!(r.course.median_abs_deg < 0.5, "{:?}", r.course);
+    assert!(r.course.p95_abs_deg < 1.3, "{:?}", r.course);
+}
+
+#[test]
+fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, t) = calibrate_on("rtklibexplorer-walk-0827", None, dir.path());
+    // At walking pace there is no course rate to time the IMU by (the latency needs 3 m/s): only the
+    // velocity's time of validity is written (measured −0.134 s).
+    assert!(
+        t.get("timing")
+            .is_none_or(|x| x.get("imu_offset_s").is_none())
+    );
+    let tov = t["gnss"]["velocity_time_offset_s"].as_float().unwrap();
+    assert!((tov + 0.13).abs() < 0.015, "velocity_time_offset_s {tov}");
+    let r = run_with("rtklibexplorer-walk-0827", cfg.to_str().unwrap(), None);
+    let (confident, wrong, worst) = confident_wrong(&r.yaw);
+    println!(
+        "calibrated walk: {confident} of {} epochs with σ_yaw < 2°, {wrong} more than 5° wrong, largest {worst:.2}°; horizontal max {:.3} m; resets {}",
+        r.yaw.len(),
+        r.errors.horizontal_m.max,
+        r.sum.engine.resets
+    );
+    // Measured: 54 epochs with σ_yaw < 2° and more than 5° off (largest 5.35°), against 76 with the
+    // default config — the issue's goal of 0 is not met. The limit sits at the measured value so that
+    // it cannot get worse unnoticed.
+    assert!(wrong <= 60, "{wrong} epochs confidently wrong");
+    assert!(worst < 5.6, "largest confident error {worst}°");
+    assert_eq!(r.sum.engine.resets, 0);
+    assert!(r.errors.horizontal_m.max < 0.2);
+}

@@ -2,6 +2,8 @@
 
 mod bench;
 mod bench_faults;
+mod calibrate_cmd;
+mod calibrate_report;
 mod decode_cmd;
 mod eval_cmd;
 mod files;
@@ -156,6 +158,24 @@ pub enum Cmd {
         /// Where to keep the files (default: a temporary directory).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Identify the sensors from one recorded flight, with no truth: noise terms and turn-on biases at
+    /// rest, white noise in motion, the IMU latency and the GNSS velocity's time of validity; writes a
+    /// config whose comments say how each value was obtained.
+    Calibrate {
+        #[arg(long)]
+        imu: PathBuf,
+        #[arg(long)]
+        gnss: PathBuf,
+        /// The config to start from (mounting, lever arm, …); its other keys are kept.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The calibrated config to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Write an HTML report (plots, innovation statistics before and after) in this directory.
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
     /// IMU tools: `allan` (noise identification from a static record).
     Imu {
@@ -449,6 +469,19 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             run,
         }),
         Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
+        Cmd::Calibrate {
+            imu,
+            gnss,
+            config,
+            out,
+            report,
+        } => calibrate_cmd::run(calibrate_cmd::CalibrateArgs {
+            imu,
+            gnss,
+            config,
+            out,
+            report,
+        }),
         Cmd::Imu {
             cmd: ImuCmd::Allan { imu, from, to, out },
         } => imu_cmd::allan(imu_cmd::AllanArgs { imu, from, to, out }),

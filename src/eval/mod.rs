@@ -1,6 +1,7 @@
 //! Evaluation (pure): error metrics against truth, and running simulated flights through the engine.
 
 pub mod allan;
+pub mod calibrate;
 pub mod compare;
 pub mod course;
 pub mod flight;

@@ -41,6 +41,10 @@ pub struct TimingConfig {
     pub min_turn_rad2_s2: f64,
     /// σ below which an estimate is used [s].
     pub max_sigma_s: f64,
+    /// Freeze the "up" estimate while turning (`navfuse calibrate`). Off in the filter: switching it
+    /// on there changed the in-flight estimate's convergence on the drive (the installer-only config
+    /// lost its heading), which has not been studied yet.
+    pub gated_up: bool,
 }
 
 impl Default for TimingConfig {
@@ -52,11 +56,18 @@ impl Default for TimingConfig {
             min_speed_mps: 3.0,
             min_turn_rad2_s2: 2.0,
             max_sigma_s: 0.01,
+            gated_up: false,
         }
     }
 }
 
 const LAG_STEP_S: f64 = 0.005;
+/// Time constant of the low-passed specific force taken as "up" [s]. With `gated_up` it follows only
+/// while the rate is below `UP_MAX_RATE_RAD_S`: the centripetal acceleration of a sustained turn
+/// (3 m/s² tilts the apparent vertical by 18°) rotates it while the turn lasts, and the changing
+/// projection biases the lag (by 56 ms on the simulated 30 m/s turns ungated; 5 ms gated).
+const UP_TAU_S: f64 = 2.0;
+const UP_MAX_RATE_RAD_S: f64 = 0.035;
 
 /// An estimate with its σ [s].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -141,7 +152,13 @@ impl TimingEstimator {
         let n = f_b.norm();
         if n > 1.0 {
             let up = f_b / n;
-            let k = (dt_s / 2.0).min(1.0);
+            // Gated: only while not turning (a turn's centripetal acceleration tilts the apparent
+            // vertical).
+            let k = if !self.cfg.gated_up || omega_b.norm() < UP_MAX_RATE_RAD_S {
+                (dt_s / UP_TAU_S).min(1.0)
+            } else {
+                0.0
+            };
             let lp = match self.up_lp {
                 Some(u) => (u + k * (up - u)).normalize(),
                 None => up,
@@ -297,6 +314,20 @@ impl TimingEstimator {
     /// The IMU's latency (its stamps are late by this much), once determined.
     pub fn imu_latency(&self) -> Option<TimeEstimate> {
         self.latency
+    }
+
+    /// The latency cost curve: (lag [s], Σ(r − x_L − b)² over the epochs), empty before any epoch.
+    pub fn latency_cost(&self) -> Vec<(f64, f64)> {
+        if self.n == 0 {
+            return Vec::new();
+        }
+        let n = self.n as f64;
+        self.sum_e
+            .iter()
+            .zip(&self.sum_e2)
+            .enumerate()
+            .map(|(k, (s, s2))| (self.lag(k), s2 - s * s / n))
+            .collect()
     }
 
     fn compute_latency(&self) -> Option<TimeEstimate> {

@@ -22,6 +22,9 @@ pub struct GnssSimConfig {
     pub latency_s: f64,
     /// Antenna position in the body frame [m].
     pub lever_arm_b_m: [f64; 3],
+    /// The velocity's time of validity relative to the position's [s]: a receiver that averages its
+    /// velocity over the last epoch reports the motion of half an epoch earlier (negative).
+    pub velocity_time_offset_s: f64,
     /// Write the velocity columns.
     pub velocity: bool,
     /// Write the σ columns (otherwise the filter uses its configured default).
@@ -57,6 +60,7 @@ impl Default for GnssSimConfig {
             std_vel_ned_mps: [0.05, 0.05, 0.05],
             latency_s: 0.0,
             lever_arm_b_m: [0.0, 0.0, 0.0],
+            velocity_time_offset_s: 0.0,
             velocity: true,
             report_std: true,
             outages_s: Vec::new(),
@@ -94,6 +98,9 @@ impl GnssSimConfig {
         }
         if !(0.0..=1.0).contains(&self.outlier_probability) {
             return Err("gnss.outlier_probability must be in [0, 1]".into());
+        }
+        if !self.velocity_time_offset_s.is_finite() || self.velocity_time_offset_s.abs() > 1.0 {
+            return Err("gnss.velocity_time_offset_s must be within ±1 s".into());
         }
         if !self.latency_s.is_finite() || self.latency_s < 0.0 {
             return Err("gnss.latency_s must be ≥ 0".into());
@@ -164,8 +171,17 @@ pub fn generate(traj: &Trajectory, cfg: &GnssSimConfig, seed: u64) -> Vec<GnssFi
             d_n += Vector3::new(a.cos(), a.sin(), 0.0) * cfg.outlier_size_m;
         }
         let pos = tr.pos.offset_ned(&d_n);
-        let w_in = earth::omega_ie_n(tr.pos.lat_rad) + earth::omega_en_n(&tr.pos, &tr.v_n);
-        let v_ant = tr.v_n + c_nb * tr.omega_ib_b.cross(&lever) - w_in.cross(&l_n);
+        let tv = if cfg.velocity_time_offset_s == 0.0 {
+            tr
+        } else {
+            match traj.truth_at(t - cfg.latency_s + cfg.velocity_time_offset_s) {
+                Some(x) => x,
+                None => continue,
+            }
+        };
+        let c_nb_v = tv.q_nb.to_rotation_matrix().into_inner();
+        let w_in = earth::omega_ie_n(tv.pos.lat_rad) + earth::omega_en_n(&tv.pos, &tv.v_n);
+        let v_ant = tv.v_n + c_nb_v * tv.omega_ib_b.cross(&lever) - w_in.cross(&(c_nb_v * lever));
         fixes.push(GnssFix {
             t_s: t,
             pos: Some(pos),
