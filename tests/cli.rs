@@ -429,3 +429,60 @@ fn imu_allan_equals_allantools_oadev_where_both_use_every_sample() {
         assert!(rel < 1e-9, "τ {tau}: {a} vs {b}");
     }
 }
+
+#[test]
+fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
+    // s-turns, mid-grade MEMS, heading unknown at start, GNSS withheld 70–100 s (the first turn
+    // starts at 74.6 s). Measured on seeds 1–3: forward 3.37 / 1.85 / 1.19 m, smoothed 0.091 /
+    // 0.100 / 0.052 m (largest horizontal error inside the window); 100 % of smoothed epochs within
+    // 3σ. Not yet: the alignment period is not smoothed (yaw RMS over the whole flight 3–6°).
+    for seed in ["1", "2", "3"] {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let o = navfuse(&[
+            "sim",
+            "--scenario",
+            "s-turns",
+            "--seed",
+            seed,
+            "--out",
+            &p(d, ""),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let o = navfuse(&[
+            "post",
+            "--config",
+            &p(d, "config.toml"),
+            "--imu",
+            &p(d, "imu.csv"),
+            "--gnss",
+            &p(d, "gnss.csv"),
+            "--reference",
+            &p(d, "truth.csv"),
+            "--gnss-outages",
+            "70:100",
+            "--out",
+            &p(d, "post"),
+        ]);
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with("70.000"))
+            .unwrap_or_else(|| panic!("no window line in {out}"));
+        let nums: Vec<f64> = line
+            .split_whitespace()
+            .filter_map(|w| w.trim_end_matches([':', ',']).parse::<f64>().ok())
+            .collect();
+        // [70, 100, forward, smoothed] (the "–" and units are not numbers)
+        let (fwd, sm) = (nums[2], nums[3]);
+        println!("seed {seed}: forward {fwd} m, smoothed {sm} m");
+        assert!(sm < 0.15, "seed {seed}: smoothed {sm} m");
+        assert!(
+            sm < fwd / 3.0,
+            "seed {seed}: smoothed {sm} vs forward {fwd}"
+        );
+        let s3 = out.lines().find(|l| l.contains("within 3σ")).unwrap();
+        assert!(s3.contains("100.0 %") || s3.contains(" 99."), "{s3}");
+    }
+}

@@ -501,3 +501,87 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
     assert_eq!(r.sum.engine.resets, 0);
     assert!(r.errors.horizontal_m.max < 0.2);
 }
+
+/// `navfuse post` on the drive with 15 s outages every 60 s: (smoothed largest error anywhere inside
+/// the windows: mean, max; forward largest inside before the returning epoch: mean, max; share of
+/// smoothed epochs within 3σ), and the output directory.
+fn post_drive(cfg: &str, dir: &std::path::Path) -> ([f64; 4], f64) {
+    let d = flight_dir("rtklibexplorer-drive-0708");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .arg("post")
+        .arg("--config")
+        .arg(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg))
+        .arg("--imu")
+        .arg(d.join("imu.csv"))
+        .arg("--gnss")
+        .arg(d.join("gnss.csv"))
+        .arg("--reference")
+        .arg(d.join("reference.csv"))
+        .args(["--gnss-outages", "period=60,length=15,speed=3", "--out"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    println!("{cfg}:\n{out}");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let num_after = |line: &str, key: &str| -> f64 {
+        let i = line.find(key).unwrap_or_else(|| panic!("{key} in {line}")) + key.len();
+        line[i..]
+            .trim_start()
+            .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let l = out.lines().find(|l| l.starts_with("outages")).unwrap();
+    let fwd = &l[..l.find("smoothed").unwrap()];
+    let sm = &l[l.find("smoothed").unwrap()..];
+    let figs = [
+        num_after(sm, "inside mean"),
+        num_after(sm, "max"),
+        num_after(fwd, "inside mean"),
+        num_after(fwd, "max"),
+    ];
+    let s3 = out.lines().find(|l| l.contains("within 3σ")).unwrap();
+    (figs, num_after(s3, "smoothed σ:"))
+}
+
+#[test]
+fn post_smooths_the_drive_s_outages_to_decimetres() {
+    let dir = tempfile::tempdir().unwrap();
+    // Measured: hand-made config smoothed 0.346 / 0.521 m (forward 7.549 / 20.022 m, identical to
+    // `navfuse replay`), 99.5 % of smoothed epochs within 3σ.
+    let (f, w3) = post_drive("config/flights/rtklibexplorer-drive-0708.toml", dir.path());
+    assert!(f[0] < 0.42 && f[1] < 0.65, "{f:?}");
+    assert!(
+        (f[2] - 7.549).abs() < 0.01 && (f[3] - 20.022).abs() < 0.01,
+        "{f:?}"
+    );
+    assert!(w3 > 98.0, "{w3} % within 3σ");
+    // The outputs: one SBET record and one smrmsg record per solution row, in the documented order.
+    let rows = std::fs::read_to_string(dir.path().join("smoothed.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    let sbet = navfuse::sensors::sbet::read_records(
+        std::fs::File::open(dir.path().join("trajectory.sbet")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(sbet.len(), rows);
+    let smr = std::fs::metadata(dir.path().join("trajectory.smrmsg"))
+        .unwrap()
+        .len();
+    assert_eq!(smr, rows as u64 * 80);
+    let r0 = &sbet[sbet.len() / 2];
+    assert!((r0.lat_rad.to_degrees() - 40.1).abs() < 0.1, "{r0:?}");
+    assert!((r0.lon_rad.to_degrees() + 105.15).abs() < 0.1, "{r0:?}");
+    // Installer-only config. Measured: smoothed 0.629 / 2.567 m (forward 8.875 / 20.490 m); only
+    // 26 % within 3σ: with the receiver's 1 cm RTK σ unfloored the smoothed σ is a few cm, below its
+    // disagreement with the reference solution.
+    let dir2 = tempfile::tempdir().unwrap();
+    let (f, w3) = post_drive("config/flights/user/drive-installer.toml", dir2.path());
+    assert!(f[0] < 0.7 && f[1] < 2.9, "{f:?}");
+    assert!(w3 > 20.0, "{w3} % within 3σ");
+}

@@ -9,6 +9,7 @@ mod eval_cmd;
 mod files;
 mod imu_cmd;
 mod node_cmd;
+mod post_cmd;
 mod replay_cmd;
 mod sim_cmd;
 mod study_cmd;
@@ -176,6 +177,24 @@ pub enum Cmd {
         /// Write an HTML report (plots, innovation statistics before and after) in this directory.
         #[arg(long)]
         report: Option<PathBuf>,
+    },
+    /// Post-process a flight: the forward filter, then a Rauch–Tung–Striebel backward pass; writes
+    /// forward.csv, smoothed.csv, trajectory.sbet and trajectory.smrmsg into --out.
+    Post {
+        #[arg(long)]
+        imu: PathBuf,
+        #[arg(long)]
+        gnss: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Withhold GNSS in windows, as `navfuse replay` (e.g. period=60,length=15,speed=3).
+        #[arg(long)]
+        gnss_outages: Option<String>,
+        /// Score the forward and smoothed solutions against this reference.
+        #[arg(long)]
+        reference: Option<PathBuf>,
     },
     /// IMU tools: `allan` (noise identification from a static record).
     Imu {
@@ -469,6 +488,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             run,
         }),
         Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
+        Cmd::Post {
+            imu,
+            gnss,
+            config,
+            out,
+            gnss_outages,
+            reference,
+        } => post_cmd::run(post_cmd::PostArgs {
+            imu,
+            gnss,
+            config,
+            out,
+            gnss_outages,
+            reference,
+        }),
         Cmd::Calibrate {
             imu,
             gnss,

@@ -240,6 +240,8 @@ pub struct Eskf<const N: usize> {
     std: StateStd,
     /// χ² gate thresholds for 1…6 degrees of freedom (computed once: the quantile is a bisection).
     gate: GateTable,
+    /// What a backward (RTS) pass needs, when post-processing (src/nav/smoother.rs).
+    rts: Option<Box<super::smoother::RtsRecorder<N>>>,
 }
 
 /// χ² thresholds of an innovation gate.
@@ -325,6 +327,7 @@ impl<const N: usize> Eskf<N> {
             acc_t: 0.0,
             std: StateStd::default(),
             gate: GateTable::new(0.9999),
+            rts: None,
         };
         f.apply_floors();
         f
@@ -396,6 +399,15 @@ impl<const N: usize> Eskf<N> {
     /// Propagates the nominal state over one raw IMU increment; the covariance follows every
     /// `cov_interval_s`.
     pub fn predict(&mut self, raw: &ImuIncrement) {
+        if let Some(r) = self.rts.as_mut() {
+            r.on_step(
+                super::smoother::Nominal {
+                    nav: self.nav,
+                    err: self.err,
+                },
+                &self.p,
+            );
+        }
         let inc = self.err.correct(raw);
         self.nav = mechanize(&self.nav, &self.prev, &inc);
         self.prev = inc;
@@ -513,7 +525,53 @@ impl<const N: usize> Eskf<N> {
         if p.iter().all(|v| v.is_finite()) {
             self.p = p;
             self.apply_floors();
+            if let Some(r) = self.rts.as_mut() {
+                let phi = SMatrix::<f64, N, N>::identity() + f * t;
+                r.on_propagate(
+                    &phi,
+                    &self.p,
+                    super::smoother::Nominal {
+                        nav: self.nav,
+                        err: self.err,
+                    },
+                );
+            }
         }
+    }
+
+    /// Starts recording for the backward pass (post-processing): from now on every covariance epoch
+    /// is kept (merged up to `max_segment_s` where nothing happens).
+    pub fn enable_smoother(&mut self, max_segment_s: f64) {
+        self.flush_covariance();
+        let nom = super::smoother::Nominal {
+            nav: self.nav,
+            err: self.err,
+        };
+        self.rts = Some(Box::new(super::smoother::RtsRecorder::new(
+            nom,
+            &self.p,
+            max_segment_s,
+        )));
+    }
+
+    /// IMU steps since recording started (identifies a solution to the backward pass).
+    pub fn smoother_step(&self) -> Option<u64> {
+        self.rts.as_ref().map(|r| r.steps())
+    }
+
+    /// Epochs recorded for the backward pass.
+    pub fn smoother_epochs(&self) -> usize {
+        self.rts.as_ref().map_or(0, |r| r.len())
+    }
+
+    /// Runs the backward pass over what was recorded (and stops recording).
+    pub fn finish_smoother(&mut self, run: u32) -> Option<super::smoother::SmoothedRun> {
+        let r = self.rts.take()?;
+        let nom = super::smoother::Nominal {
+            nav: self.nav,
+            err: self.err,
+        };
+        Some(r.smooth(run, nom, &self.p))
     }
 
     fn apply_floors(&mut self) {
@@ -745,6 +803,10 @@ impl<const N: usize> Eskf<N> {
         v_n: Option<(&Vector3<f64>, &Vector3<f64>)>,
         lever_arm_b: &Vector3<f64>,
     ) {
+        if self.rts.is_some() {
+            // The reset must fall on a covariance epoch for the backward pass to carry it.
+            self.flush_covariance();
+        }
         let l_n = self.nav.q_nb * lever_arm_b;
         self.nav.pos = antenna.offset_ned(&(-l_n));
         let mut clear = |base: usize, s: &Vector3<f64>| {
@@ -791,6 +853,9 @@ impl<const N: usize> Eskf<N> {
     /// Replaces the heading by `yaw_rad` with variance `var_yaw`, rotating the rest of the attitude
     /// covariance consistently and removing the heading's correlations (it is new information).
     pub fn reset_heading(&mut self, yaw_rad: f64, var_yaw: f64) {
+        if self.rts.is_some() {
+            self.flush_covariance();
+        }
         let (_, _, yaw_old) = super::rotation::euler_from_quat(&self.nav.q_nb);
         let dpsi = super::rotation::wrap_pi(yaw_rad - yaw_old);
         let rz = super::rotation::rot_z(dpsi);

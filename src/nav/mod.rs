@@ -10,6 +10,7 @@ pub mod gnss;
 pub mod imu_spec;
 pub mod mech;
 pub mod rotation;
+pub mod smoother;
 pub mod stats;
 pub mod timing;
 

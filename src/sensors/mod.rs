@@ -13,6 +13,7 @@ pub mod imu_frames;
 pub mod logs;
 pub mod nmea;
 pub mod num;
+pub mod sbet;
 pub mod stream;
 pub mod synth;
 pub mod table;

@@ -126,6 +126,8 @@ pub struct EngineConfig {
     pub scale_factor_states: bool,
     /// Covariance propagation period [s].
     pub cov_interval_s: f64,
+    /// Record what a backward (RTS) pass needs (post-processing; `Engine::finish_smoother`).
+    pub smoother: bool,
     /// χ² gate probability.
     pub gate_prob: f64,
     pub gnss: GnssUse,
@@ -163,6 +165,7 @@ impl EngineConfig {
             imu,
             scale_factor_states: false,
             cov_interval_s: 0.05,
+            smoother: false,
             gate_prob: 0.9999,
             gnss: GnssUse {
                 lever_arm_b: Vector3::zeros(),
@@ -229,6 +232,8 @@ pub struct Solution {
     pub gsf: Option<GsfYaw>,
     /// The adaptation in force: last fading factor, GNSS noise scales.
     pub noise: NoiseScales,
+    /// (filter run, IMU step) when the engine records for the smoother (`EngineConfig::smoother`).
+    pub filter_step: Option<(u32, u64)>,
 }
 
 impl Solution {

@@ -80,6 +80,19 @@ impl Filter {
         with_filter!(self, f => f.p[(idx::ATT + 2, idx::ATT + 2)])
     }
 
+    pub fn enable_smoother(&mut self, max_segment_s: f64) {
+        with_filter!(self, f => f.enable_smoother(max_segment_s))
+    }
+    pub fn finish_smoother(&mut self, run: u32) -> Option<crate::nav::smoother::SmoothedRun> {
+        with_filter!(self, f => f.finish_smoother(run))
+    }
+    pub fn smoother_step(&self) -> Option<u64> {
+        with_filter!(self, f => f.smoother_step())
+    }
+    pub fn smoother_epochs(&self) -> usize {
+        with_filter!(self, f => f.smoother_epochs())
+    }
+
     pub fn reset_heading(&mut self, yaw_rad: f64, var: f64) {
         with_filter!(self, f => f.reset_heading(yaw_rad, var))
     }

@@ -28,6 +28,7 @@ use super::eskf::{Eskf, InitialSigma, ProcessModel, SensorErrors, UpdateReport, 
 use super::gnss::GnssFix;
 use super::mech::{EarthAt, ImuIncrement, NavState};
 use super::rotation::{euler_from_quat, quat_from_euler, quat_from_rotvec, wrap_pi};
+use super::smoother::SmoothedRun;
 use super::timing::{TimeEstimate, TimingEstimator};
 use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
@@ -51,12 +52,16 @@ const RESTART_MOVING_MPS: f64 = 2.0;
 /// … and then starts in motion after this long [s]: enough specific force to average for a tilt
 /// guess, which the GNSS-aided alignment corrects from its wide σ.
 const RESTART_MOTION_WAIT_S: f64 = 3.0;
+/// Longest stretch the smoother's record merges when nothing happens in it [s].
+const SMOOTHER_SEGMENT_S: f64 = 1.0;
 
 /// The navigation engine.
 #[derive(Debug, Clone)]
 pub struct Engine {
     cfg: EngineConfig,
     phase: Phase,
+    /// Backward passes of the filter runs that ended (re-initializations), when smoothing.
+    smoothed: Vec<SmoothedRun>,
     /// Time of the last accepted IMU sample.
     t_s: Option<f64>,
     pending: VecDeque<GnssFix>,
@@ -110,6 +115,7 @@ impl Engine {
         let mut e = Engine {
             cfg,
             phase: Phase::Levelling(Leveller::default()),
+            smoothed: Vec::new(),
             t_s: None,
             pending: VecDeque::new(),
             last_fix: None,
@@ -189,6 +195,9 @@ impl Engine {
         let model = self.process_model();
         let mut f = self.make_filter_sized(nav, err, sigma, model);
         f.set_gate_probability(self.cfg.gate_prob);
+        if self.cfg.smoother {
+            f.enable_smoother(SMOOTHER_SEGMENT_S);
+        }
         f
     }
 
@@ -313,6 +322,12 @@ impl Engine {
         self.restart_in_motion = self
             .filter()
             .is_some_and(|f| f.nav().v_n.norm() > RESTART_MOVING_MPS);
+        let run = self.smoothed.len() as u32;
+        if let Phase::Running(f) = &mut self.phase {
+            if let Some(r) = f.finish_smoother(run) {
+                self.smoothed.push(r);
+            }
+        }
         self.phase = Phase::Levelling(Leveller::default());
         self.t_s = None;
         self.pending.clear();
@@ -607,7 +622,27 @@ impl Engine {
             }
         };
         f.set_gate_probability(self.cfg.gate_prob);
+        if self.cfg.smoother {
+            f.enable_smoother(SMOOTHER_SEGMENT_S);
+        }
         f
+    }
+
+    /// Runs the backward pass of every filter run so far (the current one included, which stops
+    /// recording): the smoothed corrections, per run.
+    pub fn finish_smoother(&mut self) -> Vec<SmoothedRun> {
+        let run = self.smoothed.len() as u32;
+        if let Phase::Running(f) = &mut self.phase {
+            if let Some(r) = f.finish_smoother(run) {
+                self.smoothed.push(r);
+            }
+        }
+        std::mem::take(&mut self.smoothed)
+    }
+
+    /// Epochs the running filter holds for the backward pass.
+    pub fn smoother_epochs(&self) -> usize {
+        self.filter().map_or(0, |f| f.smoother_epochs())
     }
 
     /// The current solution, once navigating.
@@ -630,6 +665,7 @@ impl Engine {
                 sensor: s.sensor,
                 gsf: a.gsf_yaw(),
                 noise: self.adapter.scales(),
+                filter_step: None,
             });
         }
         let Phase::Running(f) = &self.phase else {
@@ -676,6 +712,7 @@ impl Engine {
             sensor: *f.sensor(),
             gsf: self.monitor.as_ref().map(|m| m.gsf_yaw()),
             noise: self.adapter.scales(),
+            filter_step: f.smoother_step().map(|k| (self.smoothed.len() as u32, k)),
         })
     }
 
