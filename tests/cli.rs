@@ -433,9 +433,10 @@ fn imu_allan_equals_allantools_oadev_where_both_use_every_sample() {
 #[test]
 fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
     // s-turns, mid-grade MEMS, heading unknown at start, GNSS withheld 70–100 s (the first turn
-    // starts at 74.6 s). Measured on seeds 1–3: forward 3.37 / 1.85 / 1.19 m, smoothed 0.091 /
-    // 0.100 / 0.052 m (largest horizontal error inside the window); 100 % of smoothed epochs within
-    // 3σ. Not yet: the alignment period is not smoothed (yaw RMS over the whole flight 3–6°).
+    // starts at 74.6 s). Measured on seeds 1–3: forward 3.37 / 1.85 / 1.19 m, smoothed 0.112 /
+    // 0.094 / 0.054 m (largest horizontal error inside the window); 100 % of smoothed epochs within
+    // 3σ; smoothed yaw RMS over every solution, the alignment included (second pass from the
+    // carried-back heading), 0.045 / 0.016 / 0.014° (forward 6.4 / 3.3 / 6.1°).
     for seed in ["1", "2", "3"] {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
@@ -484,5 +485,17 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
         );
         let s3 = out.lines().find(|l| l.contains("within 3σ")).unwrap();
         assert!(s3.contains("100.0 %") || s3.contains(" 99."), "{s3}");
+        let e = out
+            .lines()
+            .find(|l| l.starts_with("errors against"))
+            .unwrap();
+        let sm_part = &e[e.find("smoothed").unwrap()..];
+        let yaw: f64 = sm_part[sm_part.find("yaw RMS").unwrap() + 7..]
+            .trim_start()
+            .trim_end_matches('°')
+            .parse()
+            .unwrap();
+        println!("seed {seed}: smoothed yaw RMS {yaw}°");
+        assert!(yaw < 0.06, "seed {seed}: smoothed yaw RMS {yaw}°");
     }
 }

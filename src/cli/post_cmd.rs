@@ -54,6 +54,45 @@ fn smoothed(s: &Solution, runs: &[SmoothedRun]) -> Solution {
     o
 }
 
+/// The heading at the first solution, carried back from the first smoothed one through the gyro
+/// (bias from the smoothed solution, the Earth and transport rates removed): (yaw, σ) [rad].
+fn start_heading(forward: &[Solution], runs: &[SmoothedRun]) -> Option<(f64, f64)> {
+    use navfuse::nav::earth::{omega_en_n, omega_ie_n};
+    let i_nav = forward.iter().position(|s| s.filter_step.is_some())?;
+    let s_nav = smoothed(&forward[i_nav], runs);
+    if s_nav.filter_step.is_none() || s_nav.std_euler_rad.z > 2f64.to_radians() {
+        return None;
+    }
+    let (_, _, mut yaw) = s_nav.euler();
+    let bg = s_nav.sensor.bg_b;
+    let mut t_back = 0.0;
+    for i in (1..=i_nav).rev() {
+        let s = &forward[i];
+        let dt = s.t_s - forward[i - 1].t_s;
+        if !(dt > 0.0 && dt < 0.5) {
+            return None;
+        }
+        let w = s.omega_ib_b + s.sensor.bg_b - bg;
+        let w_in = omega_ie_n(s.pos.lat_rad) + omega_en_n(&s.pos, &s.v_n);
+        let w_nb = w - s.q_nb.inverse() * w_in;
+        let (roll, pitch, _) = s.euler();
+        yaw -= (w_nb.y * roll.sin() + w_nb.z * roll.cos()) / pitch.cos() * dt;
+        t_back += dt;
+    }
+    // σ: the smoothed heading's, and the smoothed gyro bias σ over the time carried back.
+    let (_, std, _) = correction_at(
+        runs.iter()
+            .find(|r| Some(r.run) == s_nav.filter_step.map(|x| x.0))?,
+        s_nav.filter_step?.1,
+        [f64::NAN; 3],
+    )?;
+    let sb = std[11].max(std[9]).max(std[10]);
+    let sigma = (s_nav.std_euler_rad.z.powi(2) + (sb * t_back).powi(2))
+        .sqrt()
+        .max(0.05f64.to_radians());
+    Some((navfuse::nav::rotation::wrap_pi(yaw), sigma))
+}
+
 /// Share of epochs whose north and east errors are both within 3σ (the smoothed σ's consistency).
 struct Within3Sigma {
     n: u64,
@@ -92,25 +131,59 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         Some(t) if !windows.is_empty() => Some(OutageScorer::new(t, &windows)),
         _ => None,
     };
-    let imu =
-        ImuLogReader::new(open(&a.imu)?).with_context(|| format!("reading {}", a.imu.display()))?;
-    let gnss = GnssLogReader::new(open(&a.gnss)?)
-        .with_context(|| format!("reading {}", a.gnss.display()))?;
     if cfg.imu.is_none() {
         eprintln!("{}", navfuse::nav::imu_spec::DEFAULT_SPEC_NOTE);
     }
-    let mut engine = Engine::new(ecfg);
     let t0 = Instant::now();
-    let mut forward: Vec<Solution> = Vec::new();
-    let sum = replay::run(&mut engine, imu, gnss, &opts, |s, reps| {
-        if let Some(o) = fwd_out.as_mut() {
-            o.push(&Estimate::from(s), reps);
+    let pass = |ecfg: navfuse::nav::EngineConfig,
+                scorer: Option<&mut OutageScorer>|
+     -> anyhow::Result<(Vec<Solution>, Vec<SmoothedRun>, replay::ReplaySummary)> {
+        let imu = ImuLogReader::new(open(&a.imu)?)
+            .with_context(|| format!("reading {}", a.imu.display()))?;
+        let gnss = GnssLogReader::new(open(&a.gnss)?)
+            .with_context(|| format!("reading {}", a.gnss.display()))?;
+        let mut engine = Engine::new(ecfg);
+        let mut forward: Vec<Solution> = Vec::new();
+        let mut scorer = scorer;
+        let sum = replay::run(&mut engine, imu, gnss, &opts, |s, reps| {
+            if let Some(o) = scorer.as_mut() {
+                o.push(&Estimate::from(s), reps);
+            }
+            forward.push(*s);
+        })?;
+        let runs = engine.finish_smoother();
+        Ok((forward, runs, sum))
+    };
+    let (forward, runs, sum) = pass(ecfg, fwd_out.as_mut())?;
+    // With the heading unknown at the start, the first pass smooths only from the alignment's end.
+    // The heading there is then known to the smoothed σ: carried back to the start through the
+    // bias-corrected gyro, it lets a second pass start the filter at once with it, and that pass's
+    // smoothing covers the whole flight.
+    let mut second = None;
+    if let navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Unknown(_)) =
+        ecfg.init.method
+    {
+        if let Some((yaw_rad, sigma_rad)) = start_heading(&forward, &runs) {
+            let mut e2 = ecfg;
+            e2.init.method =
+                navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Given {
+                    yaw_rad,
+                    sigma_rad,
+                });
+            let (f2, r2, _) = pass(e2, None)?;
+            println!(
+                "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
+                yaw_rad.to_degrees(),
+                sigma_rad.to_degrees()
+            );
+            second = Some((f2, r2));
         }
-        forward.push(*s);
-    })?;
-    let t_fwd = t0.elapsed().as_secs_f64();
-    let runs = engine.finish_smoother();
-    let t_bwd = t0.elapsed().as_secs_f64() - t_fwd;
+    }
+    let t_all = t0.elapsed().as_secs_f64();
+    let (final_fwd, final_runs) = match &second {
+        Some((f, r)) => (f, r),
+        None => (&forward, &runs),
+    };
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut wf = create(&a.out.join("forward.csv"))?;
@@ -126,19 +199,21 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         _ => None,
     };
     let mut w3 = Within3Sigma { n: 0, inside: 0 };
-    let mut prev_sm: Option<Solution> = None;
     for f in &forward {
-        let s = smoothed(f, &runs);
         write_solution_row(&mut wf, f)?;
+        if let Some(c) = cmp_f.as_mut() {
+            c.push(&Estimate::from(f));
+        }
+    }
+    let mut prev_sm: Option<Solution> = None;
+    for f in final_fwd {
+        let s = smoothed(f, final_runs);
         write_solution_row(&mut ws, &s)?;
         sbet::write_record(
             &mut wsbet,
             &sbet::Record::from_solution(&s, prev_sm.as_ref()),
         )?;
         sbet::write_accuracy(&mut wsmr, &s)?;
-        if let Some(c) = cmp_f.as_mut() {
-            c.push(&Estimate::from(f));
-        }
         if let Some(c) = cmp_s.as_mut() {
             c.push(&Estimate::from(&s));
         }
@@ -160,14 +235,13 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         w.flush().context("writing the output")?;
     }
     println!(
-        "post-processed {:.1} s: {} IMU samples, {} solutions; forward {:.3} s, backward pass over {} epochs in {} run(s) {:.3} s",
+        "post-processed {:.1} s: {} IMU samples, {} smoothed solutions over {} epochs in {} run(s); {:.3} s",
         sum.duration_s(),
         sum.engine.imu_samples,
-        forward.len(),
-        t_fwd,
-        runs.iter().map(|r| r.epochs.len()).sum::<usize>(),
-        runs.len(),
-        t_bwd
+        final_fwd.len(),
+        final_runs.iter().map(|r| r.epochs.len()).sum::<usize>(),
+        final_runs.len(),
+        t_all
     );
     println!(
         "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg",
