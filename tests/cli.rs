@@ -497,5 +497,33 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
             .unwrap();
         println!("seed {seed}: smoothed yaw RMS {yaw}°");
         assert!(yaw < 0.06, "seed {seed}: smoothed yaw RMS {yaw}°");
+        if seed == "1" {
+            // Decimated output: 2 rows per second of the 309 s the smoothed solution covers.
+            let o = navfuse(&[
+                "post",
+                "--config",
+                &p(d, "config.toml"),
+                "--imu",
+                &p(d, "imu.csv"),
+                "--gnss",
+                &p(d, "gnss.csv"),
+                "--rate",
+                "2",
+                "--out",
+                &p(d, "post2"),
+            ]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let rows = std::fs::read_to_string(d.join("post2/smoothed.csv"))
+                .unwrap()
+                .lines()
+                .count()
+                - 1;
+            println!("--rate 2: {rows} rows");
+            assert!((600..=630).contains(&rows), "{rows} rows at 2 Hz");
+            let sbet = std::fs::metadata(d.join("post2/trajectory.sbet"))
+                .unwrap()
+                .len();
+            assert_eq!(sbet, rows as u64 * 136);
+        }
     }
 }

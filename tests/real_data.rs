@@ -574,6 +574,17 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
         .unwrap()
         .len();
     assert_eq!(smr, rows as u64 * 80);
+    let track: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("track.geojson")).unwrap())
+            .unwrap();
+    let geom = &track["features"][0]["geometry"];
+    assert_eq!(geom["type"], "LineString");
+    assert!(geom["coordinates"].as_array().unwrap().len() > 500);
+    assert!(
+        std::fs::read_to_string(dir.path().join("report.html"))
+            .unwrap()
+            .contains("<svg")
+    );
     let r0 = &sbet[sbet.len() / 2];
     assert!((r0.lat_rad.to_degrees() - 40.1).abs() < 0.1, "{r0:?}");
     assert!((r0.lon_rad.to_degrees() + 105.15).abs() < 0.1, "{r0:?}");

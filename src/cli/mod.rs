@@ -10,6 +10,7 @@ mod files;
 mod imu_cmd;
 mod node_cmd;
 mod post_cmd;
+mod post_report;
 mod replay_cmd;
 mod sim_cmd;
 mod study_cmd;
@@ -195,6 +196,9 @@ pub enum Cmd {
         /// Score the forward and smoothed solutions against this reference.
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// Rows per second written (0: every IMU sample; default: the config's output.rate_hz).
+        #[arg(long)]
+        rate: Option<f64>,
     },
     /// IMU tools: `allan` (noise identification from a static record).
     Imu {
@@ -495,6 +499,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             gnss_outages,
             reference,
+            rate,
         } => post_cmd::run(post_cmd::PostArgs {
             imu,
             gnss,
@@ -502,6 +507,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             gnss_outages,
             reference,
+            rate_hz: rate,
         }),
         Cmd::Calibrate {
             imu,

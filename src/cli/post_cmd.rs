@@ -3,6 +3,7 @@
 //! its smrmsg accuracy file (src/sensors/sbet.rs). Scores both against a reference when given.
 
 use super::files::{create, open, read_truth};
+use super::post_report;
 use anyhow::Context;
 use nalgebra::Vector3;
 use navfuse::config::Config;
@@ -25,6 +26,28 @@ pub struct PostArgs {
     pub out: PathBuf,
     pub gnss_outages: Option<String>,
     pub reference: Option<PathBuf>,
+    /// Rows per second written (0: every IMU sample; default: the config's `output.rate_hz`).
+    pub rate_hz: Option<f64>,
+}
+
+/// Writes a row when `t` has reached the next output time (every row with a period of 0).
+struct Decimator {
+    period: f64,
+    next: f64,
+}
+
+impl Decimator {
+    fn due(&mut self, t: f64) -> bool {
+        if t < self.next - 1e-9 {
+            return false;
+        }
+        self.next = if self.period > 0.0 {
+            t + self.period
+        } else {
+            t
+        };
+        true
+    }
 }
 
 /// The smoothed solution of one forward solution (the forward one where no backward pass covers it:
@@ -199,21 +222,47 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         _ => None,
     };
     let mut w3 = Within3Sigma { n: 0, inside: 0 };
+    let rate = a.rate_hz.unwrap_or(cfg.output.rate_hz);
+    if !(rate.is_finite() && rate >= 0.0) {
+        anyhow::bail!("--rate must be ≥ 0 (0: every IMU sample), got {rate}");
+    }
+    let period = if rate > 0.0 { 1.0 / rate } else { 0.0 };
+    let mut trace = post_report::Trace::default();
+    let err_h = |s: &Solution| -> Option<(f64, navfuse::nav::earth::Geodetic)> {
+        let tr = truth.as_ref()?.at(s.t_s, 0.3)?;
+        let e = epoch_error(&Estimate::from(s), &tr).pos_ned_m?;
+        Some((e.x.hypot(e.y), tr.pos?))
+    };
+    let mut dec = Decimator {
+        period,
+        next: f64::NEG_INFINITY,
+    };
     for f in &forward {
-        write_solution_row(&mut wf, f)?;
+        if dec.due(f.t_s) {
+            write_solution_row(&mut wf, f)?;
+        }
         if let Some(c) = cmp_f.as_mut() {
             c.push(&Estimate::from(f));
         }
+        trace.push_forward(f, err_h(f).map(|x| x.0));
     }
     let mut prev_sm: Option<Solution> = None;
+    let mut dec = Decimator {
+        period,
+        next: f64::NEG_INFINITY,
+    };
     for f in final_fwd {
         let s = smoothed(f, final_runs);
-        write_solution_row(&mut ws, &s)?;
-        sbet::write_record(
-            &mut wsbet,
-            &sbet::Record::from_solution(&s, prev_sm.as_ref()),
-        )?;
-        sbet::write_accuracy(&mut wsmr, &s)?;
+        if dec.due(s.t_s) {
+            write_solution_row(&mut ws, &s)?;
+            sbet::write_record(
+                &mut wsbet,
+                &sbet::Record::from_solution(&s, prev_sm.as_ref()),
+            )?;
+            sbet::write_accuracy(&mut wsmr, &s)?;
+        }
+        let eh = err_h(&s);
+        trace.push_smoothed(&s, eh.as_ref().map(|x| &x.1), eh.map(|x| x.0));
         if let Some(c) = cmp_s.as_mut() {
             c.push(&Estimate::from(&s));
         }
@@ -234,7 +283,16 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     for w in [&mut wf, &mut ws, &mut wsbet, &mut wsmr] {
         w.flush().context("writing the output")?;
     }
-    println!(
+    let mut summary = String::new();
+    macro_rules! say {
+        ($($arg:tt)*) => {{
+            let line = format!($($arg)*);
+            println!("{line}");
+            summary.push_str(&line);
+            summary.push('\n');
+        }};
+    }
+    say!(
         "post-processed {:.1} s: {} IMU samples, {} smoothed solutions over {} epochs in {} run(s); {:.3} s",
         sum.duration_s(),
         sum.engine.imu_samples,
@@ -243,13 +301,13 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         final_runs.len(),
         t_all
     );
-    println!(
-        "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg",
+    say!(
+        "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg, track.geojson, report.html",
         a.out.display()
     );
     if let (Some(f), Some(s)) = (cmp_f, cmp_s) {
         let (f, s) = (f.finish(), s.finish());
-        println!(
+        say!(
             "errors against {}: forward horizontal RMS {:.3} m (max {:.3}), yaw RMS {:.3}°; smoothed horizontal RMS {:.3} m (max {:.3}), yaw RMS {:.3}°",
             a.reference
                 .as_ref()
@@ -263,7 +321,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             s.yaw_deg.rms
         );
         if w3.n > 0 {
-            println!(
+            say!(
                 "  smoothed σ: {:.1} % of {} epochs with north and east within 3σ of the reference",
                 100.0 * w3.inside as f64 / w3.n as f64,
                 w3.n
@@ -272,7 +330,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     }
     if let (Some(f), Some(s)) = (fwd_out, sm_out) {
         let (f, s) = (f.finish(), s.finish());
-        println!(
+        say!(
             "outages ({} windows): forward (before any information from the returning epoch) largest inside mean {:.3} m, max {:.3} m; smoothed largest anywhere inside mean {:.3} m, max {:.3} m",
             f.windows.len(),
             f.mean_max_inside_m,
@@ -281,11 +339,20 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             s.max_max_inside_m
         );
         for (wf, ws) in f.windows.iter().zip(&s.windows) {
-            println!(
+            say!(
                 "  {:>12.3} – {:>12.3}: forward {:>8.3} m, smoothed {:>8.3} m",
-                wf.start_s, wf.end_s, wf.max_inside_m, ws.max_inside_m
+                wf.start_s,
+                wf.end_s,
+                wf.max_inside_m,
+                ws.max_inside_m
             );
         }
     }
+    std::fs::write(
+        a.out.join("track.geojson"),
+        post_report::geojson(&trace, &windows),
+    )
+    .context("writing the track")?;
+    post_report::html(&a.out, &trace, &summary, &windows).context("writing the report")?;
     Ok(())
 }
