@@ -31,5 +31,52 @@ fn replay(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, replay);
+/// The solution CSV writer: the fixed-precision formatter (`navfuse::sensors::fastfmt`) against the
+/// same row through `std`'s `{:.N}`, per row, into memory.
+fn solution_rows(c: &mut Criterion) {
+    let sc = survey_pattern(20.0, 100.0).expect("survey scenario");
+    let f = sc.fly(1).expect("simulated flight");
+    let t0 = f.traj.truth[0].t_s;
+    let cfg = engine_config_for_sim(&f.traj, &ImuSpec::mems_mid_grade(), &sc.gnss, 5.0, 5.0, 1);
+    let mut sols = Vec::new();
+    run_flight(&cfg, t0, &f.imu, &f.gnss, |s| sols.push(*s));
+    let mut g = c.benchmark_group("solution_csv_row");
+    g.throughput(Throughput::Elements(sols.len() as u64));
+    g.bench_function("fixed_precision", |b| {
+        let mut out = Vec::with_capacity(1 << 20);
+        b.iter(|| {
+            out.clear();
+            for s in &sols {
+                navfuse::sensors::logs::write_solution_row(&mut out, s).unwrap();
+            }
+            black_box(out.len())
+        })
+    });
+    g.bench_function("std_format", |b| {
+        use std::io::Write;
+        let mut out = Vec::with_capacity(1 << 20);
+        b.iter(|| {
+            out.clear();
+            for s in &sols {
+                let (r, p, y) = s.euler();
+                writeln!(
+                    out,
+                    "{:.6},{:.10},{:.10},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4}",
+                    s.t_s, s.pos.lat_rad.to_degrees(), s.pos.lon_rad.to_degrees(), s.pos.alt_m,
+                    s.v_n.x, s.v_n.y, s.v_n.z, r.to_degrees(), p.to_degrees(), y.to_degrees(),
+                    s.std_pos_ned_m.x, s.std_pos_ned_m.y, s.std_pos_ned_m.z, s.std_v_n_mps.x,
+                    s.std_v_n_mps.y, s.std_v_n_mps.z, s.std_euler_rad.x.to_degrees(),
+                    s.std_euler_rad.y.to_degrees(), s.std_euler_rad.z.to_degrees(), s.mode.as_str(),
+                    s.sensor.bg_b.x, s.sensor.bg_b.y, s.sensor.bg_b.z, s.sensor.ba_b.x,
+                    s.sensor.ba_b.y, s.sensor.ba_b.z,
+                )
+                .unwrap();
+            }
+            black_box(out.len())
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, replay, solution_rows);
 criterion_main!(benches);

@@ -629,41 +629,56 @@ pub fn write_truth_row<W: Write>(
 
 pub const SOLUTION_HEADER: &str = "t_s,lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,std_n_m,std_e_m,std_d_m,std_vn_mps,std_ve_mps,std_vd_mps,std_roll_deg,std_pitch_deg,std_yaw_deg,mode,gyro_bias_x_dph,gyro_bias_y_dph,gyro_bias_z_dph,acc_bias_x_mg,acc_bias_y_mg,acc_bias_z_mg";
 
-/// Writes one solution row.
+/// Writes one solution row (fixed decimals per column, see `super::fastfmt`).
 pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution) -> std::io::Result<()> {
+    use super::fastfmt::push_fixed;
     let (r, p, y) = s.euler();
     let dph = 180.0 / std::f64::consts::PI * 3600.0;
     let mg = 1000.0 / crate::nav::imu_spec::G0;
-    writeln!(
-        w,
-        "{:.6},{:.10},{:.10},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4}",
-        s.t_s,
-        s.pos.lat_rad.to_degrees(),
-        s.pos.lon_rad.to_degrees(),
-        s.pos.alt_m,
-        s.v_n.x,
-        s.v_n.y,
-        s.v_n.z,
-        r.to_degrees(),
-        p.to_degrees(),
-        y.to_degrees(),
-        s.std_pos_ned_m.x,
-        s.std_pos_ned_m.y,
-        s.std_pos_ned_m.z,
-        s.std_v_n_mps.x,
-        s.std_v_n_mps.y,
-        s.std_v_n_mps.z,
-        s.std_euler_rad.x.to_degrees(),
-        s.std_euler_rad.y.to_degrees(),
-        s.std_euler_rad.z.to_degrees(),
-        s.mode.as_str(),
-        s.sensor.bg_b.x * dph,
-        s.sensor.bg_b.y * dph,
-        s.sensor.bg_b.z * dph,
-        s.sensor.ba_b.x * mg,
-        s.sensor.ba_b.y * mg,
-        s.sensor.ba_b.z * mg,
-    )
+    let head: [(f64, usize); 19] = [
+        (s.t_s, 6),
+        (s.pos.lat_rad.to_degrees(), 10),
+        (s.pos.lon_rad.to_degrees(), 10),
+        (s.pos.alt_m, 4),
+        (s.v_n.x, 4),
+        (s.v_n.y, 4),
+        (s.v_n.z, 4),
+        (r.to_degrees(), 5),
+        (p.to_degrees(), 5),
+        (y.to_degrees(), 5),
+        (s.std_pos_ned_m.x, 4),
+        (s.std_pos_ned_m.y, 4),
+        (s.std_pos_ned_m.z, 4),
+        (s.std_v_n_mps.x, 4),
+        (s.std_v_n_mps.y, 4),
+        (s.std_v_n_mps.z, 4),
+        (s.std_euler_rad.x.to_degrees(), 5),
+        (s.std_euler_rad.y.to_degrees(), 5),
+        (s.std_euler_rad.z.to_degrees(), 5),
+    ];
+    let tail: [(f64, usize); 6] = [
+        (s.sensor.bg_b.x * dph, 3),
+        (s.sensor.bg_b.y * dph, 3),
+        (s.sensor.bg_b.z * dph, 3),
+        (s.sensor.ba_b.x * mg, 4),
+        (s.sensor.ba_b.y * mg, 4),
+        (s.sensor.ba_b.z * mg, 4),
+    ];
+    let mut b = Vec::with_capacity(320);
+    for (i, (v, d)) in head.iter().enumerate() {
+        if i > 0 {
+            b.push(b',');
+        }
+        push_fixed(&mut b, *v, *d);
+    }
+    b.push(b',');
+    b.extend_from_slice(s.mode.as_str().as_bytes());
+    for (v, d) in tail {
+        b.push(b',');
+        push_fixed(&mut b, v, d);
+    }
+    b.push(b'\n');
+    w.write_all(&b)
 }
 
 pub const REPORT_HEADER: &str = "t_s,kind,accepted,reason,nis,test_ratio,innov_0,innov_1,innov_2,innov_std_0,innov_std_1,innov_std_2,fading,r_scale_pos,r_scale_vel";

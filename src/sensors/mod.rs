@@ -6,6 +6,7 @@
 //! - IMU binary frames ([`imu_frames`]).
 
 pub mod clock;
+pub mod fastfmt;
 pub mod gnss_decode;
 pub mod gpstime;
 pub mod greis;

@@ -1,0 +1,90 @@
+//! Fixed-precision decimal formatting for the CSV writers: `{:.N}` at a fraction of `std`'s cost
+//! (which formats the exact binary expansion through its general machinery). The value is scaled by
+//! 10^N, rounded to an integer and written with the decimal point inserted; values whose scaled
+//! magnitude would pass 2^53 (where the scaled double stops being exact to the unit) and non-finite
+//! values go through `std`. Where the scaled product lands within its rounding error of a half unit
+//! the last digit may differ from `std`'s (exact) rounding by one; the output is deterministic.
+
+use std::fmt::Write as _;
+
+const POW10: [f64; 13] = [
+    1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12,
+];
+
+/// Appends `x` with `decimals` (≤ 12) digits after the point.
+pub fn push_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
+    let d = decimals.min(12);
+    let scaled = x * POW10[d];
+    if !(scaled.is_finite() && scaled.abs() < 9.0e15) {
+        let mut s = String::new();
+        let _ = write!(s, "{x:.d$}");
+        out.extend_from_slice(s.as_bytes());
+        return;
+    }
+    let n = scaled.round();
+    // −0.0 and values that round to zero keep `std`'s sign: "-0.000" for negative ones.
+    if n < 0.0 || (n == 0.0 && x.is_sign_negative()) {
+        out.push(b'-');
+    }
+    let mut v = n.abs() as u64;
+    let mut buf = [0u8; 24];
+    let mut i = buf.len();
+    let mut digits = 0;
+    while v > 0 || digits <= d {
+        if digits == d && d > 0 {
+            i -= 1;
+            buf[i] = b'.';
+        }
+        i -= 1;
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+        digits += 1;
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn f(x: f64, d: usize) -> String {
+        let mut v = Vec::new();
+        push_fixed(&mut v, x, d);
+        String::from_utf8(v).unwrap()
+    }
+
+    #[test]
+    fn formats_like_std() {
+        for (x, d) in [
+            (0.0, 4),
+            (-0.0, 4),
+            (1.5, 0),
+            (123.456, 2),
+            (-0.00004, 4),
+            (243258.499, 6),
+            (40.0966268, 10),
+            (-105.1474483, 10),
+            (1e300, 3),
+            (f64::NAN, 3),
+            (f64::INFINITY, 2),
+        ] {
+            assert_eq!(f(x, d), format!("{x:.d$}"), "{x} with {d}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn agrees_with_std_to_the_last_digit(x in -1.0e6f64..1.0e6, d in 0usize..11) {
+            let ours = f(x, d);
+            let std = format!("{x:.d$}");
+            if ours != std {
+                // Only a half-unit tie seen through the scaling's rounding may differ, by one unit
+                // in the last place.
+                let a: f64 = ours.parse().unwrap();
+                let b: f64 = std.parse().unwrap();
+                prop_assert!((a - b).abs() <= 1.01 * 10f64.powi(-(d as i32)), "{} vs {}", ours, std);
+            }
+        }
+    }
+}
