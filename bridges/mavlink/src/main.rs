@@ -1,0 +1,549 @@
+//! navfuse → MAVLink: sends a navfuse solution to a Gimbal Protocol v2 device (and any MAVLink
+//! listener) as a companion computer would, over UDP and/or a serial device, at configurable rates.
+//! Fed by a solution CSV (`--from-solution`, the layout of ../shared/FORMATS.md), at the logged pace
+//! (`--realtime`) or as fast as possible.
+//!
+//! Conversions (MAVLink common message set):
+//! - attitude: navfuse's body FRD → NED rotation as the quaternion (w, x, y, z) — MAVLink's
+//!   convention (PX4's `vehicle_attitude`); from the solution's ZYX roll, pitch, yaw.
+//! - body rates (ATTITUDE_QUATERNION roll/pitch/yawspeed) from consecutive attitudes [rad/s, FRD];
+//!   the yaw rate (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE feed-forward and angular_velocity_z) from
+//!   consecutive headings [rad/s, about NED down].
+//! - position: lat/lon [degE7]; `alt` [mm] is the ellipsoidal height (no geoid model here: a MSL
+//!   altitude needs one), `relative_alt` against the first row; velocity NED [cm/s] (GLOBAL_POSITION_INT)
+//!   or [m/s] (AUTOPILOT_STATE_FOR_GIMBAL_DEVICE); heading [cdeg, 0…35999].
+//! - quality (GPS_RAW_INT, the navigation solution's, not a receiver's): fix type from the mode
+//!   (nav/coast: 3D, degraded: 2D, align: none), h_acc / v_acc [mm] and vel_acc [mm/s] from the σ,
+//!   hdg_acc [degE5] from σ_yaw, eph/epv unknown (UINT16_MAX), satellites unknown (255).
+//! - estimator status flags: ATTITUDE only when out of `align` and σ_yaw ≤ `--max-heading-sigma-deg`
+//!   (a gimbal can refuse to point while navfuse is aligning); horizontal and vertical velocity in
+//!   nav and coast; absolute position in nav, predicted in coast; GPS_GLITCH while degraded.
+//! - landed state: IN_AIR above 2 m/s, otherwise UNDEFINED (a hover is not "landed").
+
+use mavlink::dialects::common::*;
+use mavlink::{MavHeader, MavlinkVersion};
+use std::io::{BufRead, BufReader, Write};
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+/// One solution row (the columns the bridge uses).
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    t_s: f64,
+    lat_deg: f64,
+    lon_deg: f64,
+    alt_m: f64,
+    v_ned: [f64; 3],
+    rpy_deg: [f64; 3],
+    std_ned_m: [f64; 3],
+    std_v_ned: [f64; 3],
+    std_yaw_deg: f64,
+    mode: Mode,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Mode {
+    Align,
+    Nav,
+    Coast,
+    Degraded,
+}
+
+struct Args {
+    from_solution: String,
+    udp: Option<String>,
+    serial: Option<String>,
+    sysid: u8,
+    compid: u8,
+    target_sysid: u8,
+    target_compid: u8,
+    rates: Rates,
+    realtime: bool,
+    max_heading_sigma_deg: f64,
+}
+
+#[derive(Clone, Copy)]
+struct Rates {
+    heartbeat: f64,
+    attitude: f64,
+    gimbal: f64,
+    position: f64,
+    gps: f64,
+}
+
+const USAGE: &str = "usage: navfuse-mavlink --from-solution FILE [--udp HOST:PORT] [--serial DEVICE] \
+[--sysid 1] [--compid 191] [--target-sysid 1] [--target-compid 154] [--heartbeat-hz 1] \
+[--attitude-hz 50] [--gimbal-hz 50] [--position-hz 10] [--gps-hz 5] [--realtime] \
+[--max-heading-sigma-deg 2]";
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        from_solution: String::new(),
+        udp: None,
+        serial: None,
+        sysid: 1,
+        compid: 191, // MAV_COMP_ID_ONBOARD_COMPUTER
+        target_sysid: 1,
+        target_compid: 154, // MAV_COMP_ID_GIMBAL
+        rates: Rates {
+            heartbeat: 1.0,
+            attitude: 50.0,
+            gimbal: 50.0,
+            position: 10.0,
+            gps: 5.0,
+        },
+        realtime: false,
+        max_heading_sigma_deg: 2.0,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let mut val = || {
+            it.next()
+                .ok_or_else(|| format!("{k} needs a value\n{USAGE}"))
+        };
+        let num = |v: String| -> Result<f64, String> {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| format!("{k}: not a non-negative number: {v}"))
+        };
+        let id = |v: String| -> Result<u8, String> {
+            v.parse::<u8>()
+                .map_err(|_| format!("{k}: not an id 0–255: {v}"))
+        };
+        match k.as_str() {
+            "--from-solution" => a.from_solution = val()?,
+            "--udp" => a.udp = Some(val()?),
+            "--serial" => a.serial = Some(val()?),
+            "--sysid" => a.sysid = id(val()?)?,
+            "--compid" => a.compid = id(val()?)?,
+            "--target-sysid" => a.target_sysid = id(val()?)?,
+            "--target-compid" => a.target_compid = id(val()?)?,
+            "--heartbeat-hz" => a.rates.heartbeat = num(val()?)?,
+            "--attitude-hz" => a.rates.attitude = num(val()?)?,
+            "--gimbal-hz" => a.rates.gimbal = num(val()?)?,
+            "--position-hz" => a.rates.position = num(val()?)?,
+            "--gps-hz" => a.rates.gps = num(val()?)?,
+            "--max-heading-sigma-deg" => a.max_heading_sigma_deg = num(val()?)?,
+            "--realtime" => a.realtime = true,
+            "-h" | "--help" => return Err(USAGE.into()),
+            other => return Err(format!("unknown argument {other}\n{USAGE}")),
+        }
+    }
+    if a.from_solution.is_empty() {
+        return Err(format!("--from-solution is required\n{USAGE}"));
+    }
+    if a.udp.is_none() && a.serial.is_none() {
+        return Err(format!("give --udp and/or --serial\n{USAGE}"));
+    }
+    Ok(a)
+}
+
+/// Reads the solution CSV by its header names; malformed rows are counted and skipped.
+fn read_rows(path: &str) -> Result<(Vec<Row>, u64), String> {
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot open {path}: {e}"))?;
+    let mut lines = BufReader::new(f).lines();
+    let header = lines
+        .next()
+        .ok_or_else(|| format!("{path}: empty"))?
+        .map_err(|e| format!("{path}: {e}"))?;
+    let cols: Vec<&str> = header.trim().split(',').collect();
+    let need = [
+        "t_s",
+        "lat_deg",
+        "lon_deg",
+        "alt_m",
+        "vn_mps",
+        "ve_mps",
+        "vd_mps",
+        "roll_deg",
+        "pitch_deg",
+        "yaw_deg",
+        "std_n_m",
+        "std_e_m",
+        "std_d_m",
+        "std_vn_mps",
+        "std_ve_mps",
+        "std_vd_mps",
+        "std_yaw_deg",
+        "mode",
+    ];
+    let mut idx = [0usize; 18];
+    for (k, n) in need.iter().enumerate() {
+        idx[k] = cols
+            .iter()
+            .position(|c| c == n)
+            .ok_or_else(|| format!("{path}: no column {n} (is it a navfuse solution CSV?)"))?;
+    }
+    let (mut rows, mut bad) = (Vec::new(), 0u64);
+    for line in lines {
+        let Ok(line) = line else {
+            bad += 1;
+            continue;
+        };
+        let f: Vec<&str> = line.trim().split(',').collect();
+        let num = |k: usize| f.get(idx[k]).and_then(|s| s.parse::<f64>().ok());
+        let mode = match f.get(idx[17]).copied() {
+            Some("align") => Mode::Align,
+            Some("nav") => Mode::Nav,
+            Some("coast") => Mode::Coast,
+            Some("degraded") => Mode::Degraded,
+            _ => {
+                bad += 1;
+                continue;
+            }
+        };
+        let v: Option<Vec<f64>> = (0..17).map(num).collect();
+        let Some(v) = v.filter(|v| v.iter().all(|x| x.is_finite())) else {
+            bad += 1;
+            continue;
+        };
+        if rows.last().is_some_and(|r: &Row| v[0] <= r.t_s) {
+            bad += 1;
+            continue;
+        }
+        rows.push(Row {
+            t_s: v[0],
+            lat_deg: v[1],
+            lon_deg: v[2],
+            alt_m: v[3],
+            v_ned: [v[4], v[5], v[6]],
+            rpy_deg: [v[7], v[8], v[9]],
+            std_ned_m: [v[10], v[11], v[12]],
+            std_v_ned: [v[13], v[14], v[15]],
+            std_yaw_deg: v[16],
+            mode,
+        });
+    }
+    Ok((rows, bad))
+}
+
+/// Body FRD → NED quaternion (w, x, y, z) of ZYX Euler angles [rad].
+fn quat_from_euler(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+}
+
+fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// Body rate [rad/s, FRD] that turns `q0` into `q1` over `dt`.
+fn body_rate(q0: &[f64; 4], q1: &[f64; 4], dt: f64) -> [f64; 3] {
+    let inv = [q0[0], -q0[1], -q0[2], -q0[3]];
+    let mut d = quat_mul(&inv, q1);
+    if d[0] < 0.0 {
+        d = d.map(|x| -x);
+    }
+    let s = (d[1] * d[1] + d[2] * d[2] + d[3] * d[3]).sqrt();
+    let angle = 2.0 * s.atan2(d[0]);
+    if s < 1e-15 || dt <= 0.0 {
+        return [0.0; 3];
+    }
+    [d[1], d[2], d[3]].map(|x| x / s * angle / dt)
+}
+
+fn wrap_pi(x: f64) -> f64 {
+    let y = (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI);
+    y - std::f64::consts::PI
+}
+
+/// Per-message schedule on the solution's time line.
+struct Every {
+    period: f64,
+    next: f64,
+}
+
+impl Every {
+    fn new(hz: f64) -> Every {
+        Every {
+            period: if hz > 0.0 { 1.0 / hz } else { f64::INFINITY },
+            next: f64::NEG_INFINITY,
+        }
+    }
+    fn due(&mut self, t: f64) -> bool {
+        if !self.period.is_finite() || t < self.next - 1e-9 {
+            return false;
+        }
+        // On a fixed grid, so that the rate is the configured one whatever the solution's rate.
+        self.next = if self.next.is_finite() {
+            (self.next + self.period).max(t - self.period)
+        } else {
+            t + self.period
+        };
+        true
+    }
+}
+
+fn estimator_flags(r: &Row, max_sigma_deg: f64) -> EstimatorStatusFlags {
+    let mut f = EstimatorStatusFlags::empty();
+    if r.mode != Mode::Align && r.std_yaw_deg <= max_sigma_deg {
+        f |= EstimatorStatusFlags::ESTIMATOR_ATTITUDE;
+    }
+    match r.mode {
+        Mode::Nav => {
+            f |= EstimatorStatusFlags::ESTIMATOR_VELOCITY_HORIZ
+                | EstimatorStatusFlags::ESTIMATOR_VELOCITY_VERT
+                | EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_ABS
+                | EstimatorStatusFlags::ESTIMATOR_POS_VERT_ABS
+        }
+        Mode::Coast => {
+            f |= EstimatorStatusFlags::ESTIMATOR_VELOCITY_HORIZ
+                | EstimatorStatusFlags::ESTIMATOR_VELOCITY_VERT
+                | EstimatorStatusFlags::ESTIMATOR_PRED_POS_HORIZ_ABS
+        }
+        Mode::Degraded => f |= EstimatorStatusFlags::ESTIMATOR_GPS_GLITCH,
+        Mode::Align => {}
+    }
+    f
+}
+
+struct Out {
+    udp: Option<(UdpSocket, String)>,
+    serial: Option<std::fs::File>,
+    seq: u8,
+    header: MavHeader,
+    buf: Vec<u8>,
+    sent: u64,
+}
+
+impl Out {
+    fn send(&mut self, m: &MavMessage) -> Result<(), String> {
+        self.buf.clear();
+        let h = MavHeader {
+            sequence: self.seq,
+            ..self.header
+        };
+        self.seq = self.seq.wrapping_add(1);
+        mavlink::write_versioned_msg(&mut self.buf, MavlinkVersion::V2, h, m)
+            .map_err(|e| format!("encoding: {e}"))?;
+        if let Some((s, to)) = &self.udp {
+            s.send_to(&self.buf, to.as_str())
+                .map_err(|e| format!("UDP to {to}: {e}"))?;
+        }
+        if let Some(f) = self.serial.as_mut() {
+            f.write_all(&self.buf).map_err(|e| format!("serial: {e}"))?;
+        }
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+fn run(a: Args) -> Result<(), String> {
+    let (rows, bad) = read_rows(&a.from_solution)?;
+    if rows.is_empty() {
+        return Err(format!("{}: no usable rows", a.from_solution));
+    }
+    let udp = match &a.udp {
+        Some(to) => {
+            let s = UdpSocket::bind("0.0.0.0:0").map_err(|e| format!("UDP socket: {e}"))?;
+            Some((s, to.clone()))
+        }
+        None => None,
+    };
+    let serial = match &a.serial {
+        Some(p) => Some(
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(p)
+                .map_err(|e| format!("cannot open {p}: {e}"))?,
+        ),
+        None => None,
+    };
+    let mut out = Out {
+        udp,
+        serial,
+        seq: 0,
+        header: MavHeader {
+            system_id: a.sysid,
+            component_id: a.compid,
+            sequence: 0,
+        },
+        buf: Vec::with_capacity(300),
+        sent: 0,
+    };
+    let (mut hb, mut att, mut gim, mut pos, mut gps) = (
+        Every::new(a.rates.heartbeat),
+        Every::new(a.rates.attitude),
+        Every::new(a.rates.gimbal),
+        Every::new(a.rates.position),
+        Every::new(a.rates.gps),
+    );
+    let t0 = rows[0].t_s;
+    let alt0 = rows[0].alt_m;
+    let wall0 = Instant::now();
+    let deg = std::f64::consts::PI / 180.0;
+    let mut prev: Option<(f64, [f64; 4], f64)> = None;
+    for r in &rows {
+        let t = r.t_s - t0;
+        if a.realtime {
+            let due = Duration::from_secs_f64(t.max(0.0));
+            if let Some(w) = due.checked_sub(wall0.elapsed()) {
+                std::thread::sleep(w);
+            }
+        }
+        let q = quat_from_euler(r.rpy_deg[0] * deg, r.rpy_deg[1] * deg, r.rpy_deg[2] * deg);
+        let yaw = r.rpy_deg[2] * deg;
+        let (w_b, yaw_rate) = match prev {
+            Some((tp, qp, yp)) if r.t_s > tp => (
+                body_rate(&qp, &q, r.t_s - tp),
+                wrap_pi(yaw - yp) / (r.t_s - tp),
+            ),
+            _ => ([0.0; 3], 0.0),
+        };
+        prev = Some((r.t_s, q, yaw));
+        let time_boot_ms = (t * 1e3).round() as u32;
+        let qf = q.map(|x| x as f32);
+        if hb.due(t) {
+            out.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: if r.mode == Mode::Align {
+                    MavState::MAV_STATE_STANDBY
+                } else {
+                    MavState::MAV_STATE_ACTIVE
+                },
+                mavlink_version: 3,
+            }))?;
+        }
+        if att.due(t) {
+            out.send(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms,
+                q1: qf[0],
+                q2: qf[1],
+                q3: qf[2],
+                q4: qf[3],
+                rollspeed: w_b[0] as f32,
+                pitchspeed: w_b[1] as f32,
+                yawspeed: w_b[2] as f32,
+                repr_offset_q: [0.0; 4],
+            }))?;
+        }
+        let speed = r.v_ned[0].hypot(r.v_ned[1]);
+        if gim.due(t) {
+            out.send(&MavMessage::AUTOPILOT_STATE_FOR_GIMBAL_DEVICE(
+                AUTOPILOT_STATE_FOR_GIMBAL_DEVICE_DATA {
+                    time_boot_us: (t * 1e6).round() as u64,
+                    q: qf,
+                    q_estimated_delay_us: 0,
+                    vx: r.v_ned[0] as f32,
+                    vy: r.v_ned[1] as f32,
+                    vz: r.v_ned[2] as f32,
+                    v_estimated_delay_us: 0,
+                    feed_forward_angular_velocity_z: yaw_rate as f32,
+                    estimator_status: estimator_flags(r, a.max_heading_sigma_deg),
+                    target_system: a.target_sysid,
+                    target_component: a.target_compid,
+                    landed_state: if speed > 2.0 {
+                        MavLandedState::MAV_LANDED_STATE_IN_AIR
+                    } else {
+                        MavLandedState::MAV_LANDED_STATE_UNDEFINED
+                    },
+                    angular_velocity_z: yaw_rate as f32,
+                },
+            ))?;
+        }
+        let hdg_cdeg = ((r.rpy_deg[2].rem_euclid(360.0) * 100.0).round() as u32 % 36000) as u16;
+        let clamp16 = |x: f64| x.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
+        if pos.due(t) {
+            out.send(&MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms,
+                lat: (r.lat_deg * 1e7).round() as i32,
+                lon: (r.lon_deg * 1e7).round() as i32,
+                alt: (r.alt_m * 1e3).round() as i32,
+                relative_alt: ((r.alt_m - alt0) * 1e3).round() as i32,
+                vx: clamp16(r.v_ned[0] * 100.0),
+                vy: clamp16(r.v_ned[1] * 100.0),
+                vz: clamp16(r.v_ned[2] * 100.0),
+                hdg: hdg_cdeg,
+            }))?;
+        }
+        if gps.due(t) {
+            let course = r.v_ned[1].atan2(r.v_ned[0]).to_degrees().rem_euclid(360.0);
+            let mm = |x: f64| (x * 1e3).round().clamp(0.0, u32::MAX as f64) as u32;
+            out.send(&MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                time_usec: (t * 1e6).round() as u64,
+                lat: (r.lat_deg * 1e7).round() as i32,
+                lon: (r.lon_deg * 1e7).round() as i32,
+                alt: (r.alt_m * 1e3).round() as i32,
+                eph: u16::MAX,
+                epv: u16::MAX,
+                vel: (speed * 100.0).round().min(65534.0) as u16,
+                cog: ((course * 100.0).round() as u32 % 36000) as u16,
+                fix_type: match r.mode {
+                    Mode::Nav | Mode::Coast => GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                    Mode::Degraded => GpsFixType::GPS_FIX_TYPE_2D_FIX,
+                    Mode::Align => GpsFixType::GPS_FIX_TYPE_NO_FIX,
+                },
+                satellites_visible: 255,
+                alt_ellipsoid: (r.alt_m * 1e3).round() as i32,
+                h_acc: mm(r.std_ned_m[0].hypot(r.std_ned_m[1])),
+                v_acc: mm(r.std_ned_m[2]),
+                vel_acc: mm(r.std_v_ned[0].hypot(r.std_v_ned[1])),
+                hdg_acc: (r.std_yaw_deg * 1e5).round().clamp(0.0, u32::MAX as f64) as u32,
+                yaw: 0,
+            }))?;
+        }
+    }
+    eprintln!(
+        "navfuse-mavlink: {} rows ({} skipped), {} messages sent",
+        rows.len(),
+        bad,
+        out.sent
+    );
+    Ok(())
+}
+
+fn main() {
+    match parse_args().and_then(run) {
+        Ok(()) => {}
+        Err(e) => {
+            eprintln!("navfuse-mavlink: {e}");
+            std::process::exit(2);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_quaternion_of_known_angles_rotates_body_axes_into_ned() {
+        // Yaw 90°: the body x (forward) axis points east.
+        let q = quat_from_euler(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+        let v = quat_mul(
+            &quat_mul(&q, &[0.0, 1.0, 0.0, 0.0]),
+            &[q[0], -q[1], -q[2], -q[3]],
+        );
+        assert!((v[1]).abs() < 1e-12 && (v[2] - 1.0).abs() < 1e-12, "{v:?}");
+        // A 0.1 rad/s yaw over 1 s is a body rate about z.
+        let q1 = quat_from_euler(0.0, 0.0, std::f64::consts::FRAC_PI_2 + 0.1);
+        let w = body_rate(&q, &q1, 1.0);
+        assert!((w[2] - 0.1).abs() < 1e-12 && w[0].abs() < 1e-12, "{w:?}");
+    }
+
+    #[test]
+    fn schedules_hold_their_rate_on_any_solution_rate() {
+        let mut e = Every::new(50.0);
+        let n = (0..20_000).filter(|k| e.due(*k as f64 / 200.0)).count();
+        assert_eq!(n, 5000);
+        let mut e = Every::new(10.0);
+        let n = (0..1000).filter(|k| e.due(*k as f64 / 100.0)).count();
+        assert_eq!(n, 100);
+    }
+}
