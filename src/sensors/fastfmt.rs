@@ -80,10 +80,9 @@ mod tests {
             let std = format!("{x:.d$}");
             if ours != std {
                 // Only a half-unit tie seen through the scaling's rounding may differ, by one unit
-                // in the last place.
-                let a: f64 = ours.parse().unwrap();
-                let b: f64 = std.parse().unwrap();
-                prop_assert!((a - b).abs() <= 1.01 * 10f64.powi(-(d as i32)), "{} vs {}", ours, std);
+                // in the last place: compared as integers of the last place.
+                let units = |s: &str| s.replace('.', "").parse::<i128>().unwrap();
+                prop_assert!((units(&ours) - units(&std)).abs() <= 1, "{} vs {}", ours, std);
             }
         }
     }
