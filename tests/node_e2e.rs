@@ -84,6 +84,28 @@ fn ptys_to_node_to_zenoh_and_the_recording_replays_bit_for_bit() {
         lat.len() >= 10 && lat.iter().all(|l| *l < 20_000.0),
         "{lat:?}"
     );
+    // The recording post-processes as the CSV logs do (`navfuse post --recording`): the node's
+    // fuser, then the backward pass.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
+        .arg("post")
+        .arg("--recording")
+        .arg(dir.join("rec"))
+        .arg("--out")
+        .arg(dir.join("post"))
+        .output()
+        .unwrap();
+    println!("{}", String::from_utf8_lossy(&o.stdout));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = std::fs::read_to_string(dir.join("post/smoothed.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert!(rows > 1000, "{rows} smoothed rows from the recording");
+    let sbet = std::fs::metadata(dir.join("post/trajectory.sbet"))
+        .unwrap()
+        .len();
+    assert_eq!(sbet, rows as u64 * 136);
 }
 
 #[test]

@@ -182,10 +182,13 @@ pub enum Cmd {
     /// Post-process a flight: the forward filter, then a Rauch–Tung–Striebel backward pass; writes
     /// forward.csv, smoothed.csv, trajectory.sbet and trajectory.smrmsg into --out.
     Post {
-        #[arg(long)]
-        imu: PathBuf,
-        #[arg(long)]
-        gnss: PathBuf,
+        #[arg(long, required_unless_present = "recording")]
+        imu: Option<PathBuf>,
+        #[arg(long, required_unless_present = "recording")]
+        gnss: Option<PathBuf>,
+        /// A recording file or directory of `navfuse run` instead of --imu/--gnss (its own config).
+        #[arg(long, conflicts_with_all = ["imu", "gnss", "config"])]
+        recording: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
         #[arg(long)]
@@ -495,6 +498,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Post {
             imu,
             gnss,
+            recording,
             config,
             out,
             gnss_outages,
@@ -503,6 +507,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => post_cmd::run(post_cmd::PostArgs {
             imu,
             gnss,
+            recording,
             config,
             out,
             gnss_outages,

@@ -20,8 +20,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 pub struct PostArgs {
-    pub imu: PathBuf,
-    pub gnss: PathBuf,
+    pub imu: Option<PathBuf>,
+    pub gnss: Option<PathBuf>,
+    /// A recording of `navfuse run` instead of the CSV logs: replayed through the fuser as live.
+    pub recording: Option<PathBuf>,
     pub config: Option<PathBuf>,
     pub out: PathBuf,
     pub gnss_outages: Option<String>,
@@ -122,18 +124,125 @@ struct Within3Sigma {
     inside: u64,
 }
 
+/// Where the sensor data come from.
+enum Source {
+    Csv {
+        imu: PathBuf,
+        gnss: PathBuf,
+        opts: Box<replay::ReplayOptions>,
+    },
+    Recording {
+        fuser: Box<navfuse::fuse::fuser::FuserConfig>,
+        records: Vec<navfuse::fuse::record::Record>,
+    },
+}
+
+/// One forward pass with the smoother's record: the solutions, the backward passes, the duration
+/// [s] and the IMU samples used.
+type PassOut = (Vec<Solution>, Vec<SmoothedRun>, f64, u64);
+
+fn pass(
+    src: &Source,
+    ecfg: navfuse::nav::EngineConfig,
+    mut scorer: Option<&mut OutageScorer>,
+) -> anyhow::Result<PassOut> {
+    match src {
+        Source::Csv { imu, gnss, opts } => {
+            let imu_r = ImuLogReader::new(open(imu)?)
+                .with_context(|| format!("reading {}", imu.display()))?;
+            let gnss_r = GnssLogReader::new(open(gnss)?)
+                .with_context(|| format!("reading {}", gnss.display()))?;
+            let mut engine = Engine::new(ecfg);
+            let mut forward: Vec<Solution> = Vec::new();
+            let sum = replay::run(&mut engine, imu_r, gnss_r, opts, |s, reps| {
+                if let Some(o) = scorer.as_mut() {
+                    o.push(&Estimate::from(s), reps);
+                }
+                forward.push(*s);
+            })?;
+            let runs = engine.finish_smoother();
+            Ok((forward, runs, sum.duration_s(), sum.engine.imu_samples))
+        }
+        Source::Recording { fuser, records } => {
+            let mut f = fuser.as_ref().clone();
+            f.engine = ecfg;
+            let mut fu = navfuse::fuse::fuser::Fuser::new(f);
+            fu.keep_solutions();
+            let mut out = Vec::new();
+            for r in records.iter().cloned() {
+                let m = navfuse::io::node::NodeMsg::from_record(r);
+                fu.push(m.as_input(), &mut out);
+                out.clear();
+            }
+            let forward = fu.take_solutions();
+            let runs = fu.engine_mut().finish_smoother();
+            let dur = match (forward.first(), forward.last()) {
+                (Some(a), Some(b)) => b.t_s - a.t_s,
+                _ => 0.0,
+            };
+            let n = fu.engine().stats().imu_samples;
+            Ok((forward, runs, dur, n))
+        }
+    }
+}
+
 pub fn run(a: PostArgs) -> anyhow::Result<()> {
-    let cfg = match &a.config {
-        Some(p) => Config::load(p)?,
-        None => Config::default(),
+    let (cfg, src) = match (&a.recording, &a.imu, &a.gnss) {
+        (Some(rec), None, None) => {
+            if a.gnss_outages.is_some() {
+                anyhow::bail!(
+                    "--gnss-outages needs CSV logs (--imu, --gnss): a recording replays as it was received"
+                );
+            }
+            let (header, records, torn) = super::node_cmd::read_recording(rec)?;
+            if torn {
+                eprintln!(
+                    "{}: the recording ends in a torn record (power cut): everything before it is used",
+                    rec.display()
+                );
+            }
+            let node = navfuse::node_config::LoadedNode::from_texts(
+                &header.config_toml,
+                &header.navigation_toml,
+            )
+            .context("the configuration stored in the recording")?;
+            let mut fuser = node.fuser_config()?;
+            fuser.host_origin = header.host_origin();
+            (
+                node.navigation.clone(),
+                Source::Recording {
+                    fuser: Box::new(fuser),
+                    records,
+                },
+            )
+        }
+        (None, Some(imu), Some(gnss)) => {
+            let cfg = match &a.config {
+                Some(p) => Config::load(p)?,
+                None => Config::default(),
+            };
+            let opts = Box::new(cfg.replay_options()?);
+            (
+                cfg,
+                Source::Csv {
+                    imu: imu.clone(),
+                    gnss: gnss.clone(),
+                    opts,
+                },
+            )
+        }
+        _ => anyhow::bail!("give either --imu and --gnss, or --recording"),
     };
-    let mut ecfg = cfg.to_engine()?;
+    let mut ecfg = match &src {
+        Source::Recording { fuser, .. } => fuser.engine,
+        Source::Csv { .. } => cfg.to_engine()?,
+    };
     ecfg.smoother = true;
-    let mut opts = cfg.replay_options()?;
-    if let Some(s) = &a.gnss_outages {
+    let mut src = src;
+    if let (Some(s), Source::Csv { gnss, opts, .. }) = (&a.gnss_outages, &mut src) {
         let plan = OutagePlan::parse(s).map_err(|e| anyhow::anyhow!("--gnss-outages: {e}"))?;
-        let r = GnssLogReader::new(open(&a.gnss)?)
-            .with_context(|| format!("reading {}", a.gnss.display()))?;
+        let r = GnssLogReader::new(open(gnss)?)
+            .with_context(|| format!("reading {}", gnss.display()))?;
         let (t_fast, t_end) =
             replay::scan_gnss_span(r, plan.speed_mps().unwrap_or(0.0), opts.gnss_time_offset_s);
         opts.outages = Some(OutagePlan {
@@ -145,11 +254,14 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         Some(p) => Some(read_truth(p)?.0),
         None => None,
     };
-    let windows = opts
-        .outages
-        .as_ref()
-        .map(|o| o.windows.clone())
-        .unwrap_or_default();
+    let windows = match &src {
+        Source::Csv { opts, .. } => opts
+            .outages
+            .as_ref()
+            .map(|o| o.windows.clone())
+            .unwrap_or_default(),
+        Source::Recording { .. } => Vec::new(),
+    };
     let mut fwd_out = match &truth {
         Some(t) if !windows.is_empty() => Some(OutageScorer::new(t, &windows)),
         _ => None,
@@ -158,26 +270,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         eprintln!("{}", navfuse::nav::imu_spec::DEFAULT_SPEC_NOTE);
     }
     let t0 = Instant::now();
-    let pass = |ecfg: navfuse::nav::EngineConfig,
-                scorer: Option<&mut OutageScorer>|
-     -> anyhow::Result<(Vec<Solution>, Vec<SmoothedRun>, replay::ReplaySummary)> {
-        let imu = ImuLogReader::new(open(&a.imu)?)
-            .with_context(|| format!("reading {}", a.imu.display()))?;
-        let gnss = GnssLogReader::new(open(&a.gnss)?)
-            .with_context(|| format!("reading {}", a.gnss.display()))?;
-        let mut engine = Engine::new(ecfg);
-        let mut forward: Vec<Solution> = Vec::new();
-        let mut scorer = scorer;
-        let sum = replay::run(&mut engine, imu, gnss, &opts, |s, reps| {
-            if let Some(o) = scorer.as_mut() {
-                o.push(&Estimate::from(s), reps);
-            }
-            forward.push(*s);
-        })?;
-        let runs = engine.finish_smoother();
-        Ok((forward, runs, sum))
-    };
-    let (forward, runs, sum) = pass(ecfg, fwd_out.as_mut())?;
+    let (forward, runs, duration_s, imu_samples) = pass(&src, ecfg, fwd_out.as_mut())?;
     // With the heading unknown at the start, the first pass smooths only from the alignment's end.
     // The heading there is then known to the smoothed σ: carried back to the start through the
     // bias-corrected gyro, it lets a second pass start the filter at once with it, and that pass's
@@ -193,7 +286,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
                     yaw_rad,
                     sigma_rad,
                 });
-            let (f2, r2, _) = pass(e2, None)?;
+            let (f2, r2, _, _) = pass(&src, e2, None)?;
             println!(
                 "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
                 yaw_rad.to_degrees(),
@@ -294,8 +387,8 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     }
     say!(
         "post-processed {:.1} s: {} IMU samples, {} smoothed solutions over {} epochs in {} run(s); {:.3} s",
-        sum.duration_s(),
-        sum.engine.imu_samples,
+        duration_s,
+        imu_samples,
         final_fwd.len(),
         final_runs.iter().map(|r| r.epochs.len()).sum::<usize>(),
         final_runs.len(),

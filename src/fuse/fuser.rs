@@ -173,6 +173,8 @@ const IMU_RESTART_BACK_S: f64 = 1.0;
 const GNSS_RESTART_BACK_S: f64 = 5.0;
 
 pub struct Fuser {
+    /// Every engine solution, when kept for post-processing (`keep_solutions`).
+    solutions: Option<Vec<crate::nav::Solution>>,
     cfg: FuserConfig,
     engine: Engine,
     ports: Vec<Port>,
@@ -268,6 +270,7 @@ impl Fuser {
             .collect();
         Fuser {
             engine: Engine::new(cfg.engine),
+            solutions: None,
             imu_clock: ClockMap::new(cfg.clock),
             // GNSS times are absolute times of validity, not intervals: the map may move fast.
             gnss_clock: ClockMap::new(ClockMapConfig {
@@ -302,6 +305,21 @@ impl Fuser {
 
     pub fn engine(&self) -> &Engine {
         &self.engine
+    }
+
+    /// The engine, for what only a post-processing caller does with it (the smoother's backward pass).
+    pub fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
+    /// Keep every solution the engine produces (post-processing a recording); `take_solutions` hands
+    /// them over.
+    pub fn keep_solutions(&mut self) {
+        self.solutions = Some(Vec::new());
+    }
+
+    pub fn take_solutions(&mut self) -> Vec<crate::nav::Solution> {
+        self.solutions.take().unwrap_or_default()
     }
 
     pub fn last_pose(&self) -> Option<&proto::Pose> {
@@ -469,7 +487,10 @@ impl Fuser {
                 break;
             }
             let inc = self.buffer.pop_front().expect("non-empty");
-            self.engine.push_imu(&inc);
+            let sol = self.engine.push_imu(&inc);
+            if let (Some(v), Some(s)) = (self.solutions.as_mut(), sol) {
+                v.push(s);
+            }
             self.last_fed = Some(inc);
         }
         self.engine.drain_reports_into(&mut self.reports);
