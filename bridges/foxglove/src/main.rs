@@ -1,0 +1,248 @@
+//! navfuse → Foxglove: a solution CSV (the layout of ../shared/FORMATS.md) as an MCAP file with
+//! Foxglove's well-known schemas (JSON encoding), so that Foxglove opens a flight with no custom code.
+//!
+//! Channels:
+//! - `/navfuse/location` — `foxglove.LocationFix`: latitude, longitude [deg], altitude [m, ellipsoidal],
+//!   the position covariance in east, north, up [m²] (diagonal, `position_covariance_type` 2).
+//! - `/navfuse/pose` — `foxglove.PoseInFrame` in frame `map`: position east, north, up [m] from the
+//!   first row, orientation of the body as REP-103 `base_link` (x forward, y left, z up) in ENU.
+//! - `/tf` — `foxglove.FrameTransform` `map` → `base_link`, the same transform.
+//! - `/navfuse/solution` — every column of the row (mode, σ, biases) as JSON (schema `navfuse.Solution`).
+//!
+//! Frames: navfuse's attitude is body FRD → NED; q_ENU←FLU = q_ENU←NED · q_NED←FRD · q_FRD←FLU, with
+//! q_ENU←NED = (w 0, x √½, y √½, z 0) and q_FRD←FLU = 180° about x = (0, 1, 0, 0). Times: the message's
+//! `log_time` and the `timestamp` are the row's `t_s` (the solution's time base: GPS seconds of week
+//! for GNSS-timed logs).
+
+use mcap::records::MessageHeader;
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, BufWriter};
+
+const USAGE: &str = "usage: navfuse-export --solution FILE --mcap OUT.mcap";
+
+fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// Body FRD → NED (w, x, y, z) of ZYX Euler angles [rad].
+fn quat_from_euler(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+}
+
+/// Body FLU → ENU (w, x, y, z) of navfuse's FRD → NED attitude.
+fn enu_flu(q_nb: &[f64; 4]) -> [f64; 4] {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    quat_mul(&quat_mul(&[0.0, h, h, 0.0], q_nb), &[0.0, 1.0, 0.0, 0.0])
+}
+
+fn schema(props: Value) -> Vec<u8> {
+    let mut s = json!({"type": "object", "properties": props});
+    s["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
+    serde_json::to_vec(&s).unwrap_or_default()
+}
+
+fn time_schema() -> Value {
+    json!({"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}})
+}
+
+fn vec3() -> Value {
+    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}})
+}
+
+fn quat() -> Value {
+    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}})
+}
+
+fn run(solution: &str, out: &str) -> Result<(u64, u64), String> {
+    let f = std::fs::File::open(solution).map_err(|e| format!("cannot open {solution}: {e}"))?;
+    let mut lines = BufReader::new(f).lines();
+    let header = lines
+        .next()
+        .ok_or_else(|| format!("{solution}: empty"))?
+        .map_err(|e| format!("{solution}: {e}"))?;
+    let cols: Vec<String> = header.trim().split(',').map(String::from).collect();
+    let col = |n: &str| {
+        cols.iter()
+            .position(|c| c == n)
+            .ok_or_else(|| format!("{solution}: no column {n} (is it a navfuse solution CSV?)"))
+    };
+    let need = [
+        "t_s",
+        "lat_deg",
+        "lon_deg",
+        "alt_m",
+        "roll_deg",
+        "pitch_deg",
+        "yaw_deg",
+        "std_n_m",
+        "std_e_m",
+        "std_d_m",
+    ];
+    let idx: Vec<usize> = need.iter().map(|n| col(n)).collect::<Result<_, _>>()?;
+    let file = std::fs::File::create(out).map_err(|e| format!("cannot create {out}: {e}"))?;
+    let mut w = mcap::Writer::new(BufWriter::new(file)).map_err(|e| format!("{out}: {e}"))?;
+    let e = |x: mcap::McapError| format!("{out}: {x}");
+    let loc_s = w
+        .add_schema(
+            "foxglove.LocationFix",
+            "jsonschema",
+            &schema(json!({
+                "timestamp": time_schema(), "frame_id": {"type": "string"},
+                "latitude": {"type": "number"}, "longitude": {"type": "number"}, "altitude": {"type": "number"},
+                "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
+                "position_covariance_type": {"type": "integer"}
+            })),
+        )
+        .map_err(e)?;
+    let pose_s = w
+        .add_schema(
+            "foxglove.PoseInFrame",
+            "jsonschema",
+            &schema(json!({
+                "timestamp": time_schema(), "frame_id": {"type": "string"},
+                "pose": {"type": "object", "properties": {"position": vec3(), "orientation": quat()}}
+            })),
+        )
+        .map_err(e)?;
+    let tf_s = w
+        .add_schema(
+            "foxglove.FrameTransform",
+            "jsonschema",
+            &schema(json!({
+                "timestamp": time_schema(), "parent_frame_id": {"type": "string"},
+                "child_frame_id": {"type": "string"}, "translation": vec3(), "rotation": quat()
+            })),
+        )
+        .map_err(e)?;
+    let props: serde_json::Map<String, Value> = cols
+        .iter()
+        .map(|c| {
+            let t = if c == "mode" { "string" } else { "number" };
+            (c.clone(), json!({"type": t}))
+        })
+        .collect();
+    let sol_s = w
+        .add_schema(
+            "navfuse.Solution",
+            "jsonschema",
+            &schema(Value::Object(props)),
+        )
+        .map_err(e)?;
+    let md = BTreeMap::new();
+    let ch = [
+        w.add_channel(loc_s, "/navfuse/location", "json", &md)
+            .map_err(e)?,
+        w.add_channel(pose_s, "/navfuse/pose", "json", &md)
+            .map_err(e)?,
+        w.add_channel(tf_s, "/tf", "json", &md).map_err(e)?,
+        w.add_channel(sol_s, "/navfuse/solution", "json", &md)
+            .map_err(e)?,
+    ];
+    let (mut rows, mut bad, mut seq) = (0u64, 0u64, 0u32);
+    let mut origin: Option<[f64; 3]> = None;
+    let mut last_t = f64::NEG_INFINITY;
+    for line in lines {
+        let Ok(line) = line else {
+            bad += 1;
+            continue;
+        };
+        let f: Vec<&str> = line.trim().split(',').collect();
+        let v: Option<Vec<f64>> = idx.iter().map(|&i| f.get(i)?.parse::<f64>().ok()).collect();
+        let Some(v) = v.filter(|v| v.iter().all(|x| x.is_finite()) && v[0] > last_t && v[0] >= 0.0)
+        else {
+            bad += 1;
+            continue;
+        };
+        last_t = v[0];
+        let (t, lat, lon, alt) = (v[0], v[1], v[2], v[3]);
+        let deg = std::f64::consts::PI / 180.0;
+        let q = enu_flu(&quat_from_euler(v[4] * deg, v[5] * deg, v[6] * deg));
+        let o = *origin.get_or_insert([lat, lon, alt]);
+        // East, north, up from the first row (a local tangent plane; 6 378 137 m sphere, enough for
+        // a map view; the LocationFix carries the exact geodetic position).
+        let r = 6_378_137.0;
+        let east = (lon - o[1]) * deg * r * (o[0] * deg).cos();
+        let north = (lat - o[0]) * deg * r;
+        let up = alt - o[2];
+        let sec = t.floor();
+        let ts =
+            json!({"sec": sec as u64, "nsec": ((t - sec) * 1e9).round().min(999_999_999.0) as u64});
+        let (sn, se, sd) = (v[7], v[8], v[9]);
+        let msgs = [
+            json!({"timestamp": ts, "frame_id": "base_link", "latitude": lat, "longitude": lon, "altitude": alt,
+                   "position_covariance": [se * se, 0.0, 0.0, 0.0, sn * sn, 0.0, 0.0, 0.0, sd * sd],
+                   "position_covariance_type": 2}),
+            json!({"timestamp": ts, "frame_id": "map", "pose": {
+                "position": {"x": east, "y": north, "z": up},
+                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}}),
+            json!({"timestamp": ts, "parent_frame_id": "map", "child_frame_id": "base_link",
+                   "translation": {"x": east, "y": north, "z": up},
+                   "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}),
+            Value::Object(
+                cols.iter()
+                    .zip(&f)
+                    .map(|(c, x)| {
+                        let val = match x.parse::<f64>() {
+                            Ok(n) if c != "mode" && n.is_finite() => json!(n),
+                            _ => json!(x),
+                        };
+                        (c.clone(), val)
+                    })
+                    .collect(),
+            ),
+        ];
+        let t_ns = (t * 1e9).round() as u64;
+        for (c, m) in ch.iter().zip(&msgs) {
+            let data = serde_json::to_vec(m).map_err(|x| x.to_string())?;
+            w.write_to_known_channel(
+                &MessageHeader {
+                    channel_id: *c,
+                    sequence: seq,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                },
+                &data,
+            )
+            .map_err(e)?;
+        }
+        seq = seq.wrapping_add(1);
+        rows += 1;
+    }
+    w.finish().map_err(e)?;
+    Ok((rows, bad))
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let get = |k: &str| {
+        args.iter()
+            .position(|a| a == k)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
+    let (Some(sol), Some(out)) = (get("--solution"), get("--mcap")) else {
+        eprintln!("{USAGE}");
+        std::process::exit(2);
+    };
+    match run(&sol, &out) {
+        Ok((rows, bad)) => eprintln!("navfuse-export: {rows} rows ({bad} skipped) → {out}"),
+        Err(e) => {
+            eprintln!("navfuse-export: {e}");
+            std::process::exit(2);
+        }
+    }
+}

@@ -1,0 +1,92 @@
+//! The MCAP read back by an independent reader (the Python `mcap` package): Foxglove's schemas, one
+//! message per row on each channel, fields equal to the row, the orientation converted to REP-103
+//! (ENU world, FLU base_link) checked on known roll, pitch and yaw. Skips (with a message) when the
+//! package is missing, unless NAVFUSE_REQUIRE_OPTIONAL is set (`.ci/run` installs it).
+
+use std::io::Write;
+use std::process::Command;
+
+fn solution_csv(path: &std::path::Path) {
+    let mut f = std::fs::File::create(path).unwrap();
+    writeln!(f, "t_s,lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,std_n_m,std_e_m,std_d_m,std_vn_mps,std_ve_mps,std_vd_mps,std_roll_deg,std_pitch_deg,std_yaw_deg,mode,gyro_bias_x_dph,gyro_bias_y_dph,gyro_bias_z_dph,acc_bias_x_mg,acc_bias_y_mg,acc_bias_z_mg").unwrap();
+    for k in 0..1000 {
+        let s = k as f64 * 0.01;
+        let yaw = (120.0 + 20.0 * s + 180.0).rem_euclid(360.0) - 180.0;
+        writeln!(
+            f,
+            "{:.6},{:.10},{:.10},{:.4},1.0,2.0,-0.5,{:.5},{:.5},{:.5},0.0500,0.0600,0.1000,0.0200,0.0300,0.0400,0.1,0.1,0.4,{},1,2,3,0.1,0.2,0.3",
+            350_000.0 + s,
+            47.3977 + s * 1e-5,
+            8.5456 - s * 2e-5,
+            900.0 + s,
+            10.0 + 30.0 * (0.7 * s).sin(),
+            -5.0 + 20.0 * (0.4 * s).cos(),
+            yaw,
+            if s < 2.0 { "align" } else { "nav" },
+        )
+        .unwrap();
+    }
+}
+
+#[test]
+fn python_mcap_reads_foxglove_schemas_with_the_pose_s_fields() {
+    let have = Command::new("python3")
+        .args(["-c", "import mcap.reader"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have {
+        assert!(
+            std::env::var_os("NAVFUSE_REQUIRE_OPTIONAL").is_none(),
+            "the Python mcap package is required here (NAVFUSE_REQUIRE_OPTIONAL is set)"
+        );
+        eprintln!("SKIPPED: the Python package mcap is not installed (pip install mcap)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("solution.csv");
+    let out = dir.path().join("flight.mcap");
+    solution_csv(&csv);
+    let o = Command::new(env!("CARGO_BIN_EXE_navfuse-export"))
+        .arg("--solution")
+        .arg(&csv)
+        .arg("--mcap")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/read_with_python_mcap.py"
+        ))
+        .arg(&out)
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    println!("{v:#}");
+    for (topic, schema) in [
+        ("/navfuse/location", "foxglove.LocationFix"),
+        ("/navfuse/pose", "foxglove.PoseInFrame"),
+        ("/tf", "foxglove.FrameTransform"),
+        ("/navfuse/solution", "navfuse.Solution"),
+    ] {
+        assert_eq!(v["counts"][topic], 1000, "{topic}");
+        assert_eq!(v["schemas"][topic][0], schema);
+        assert_eq!(v["schemas"][topic][1], "jsonschema");
+        assert_eq!(v["schemas"][topic][2], "json");
+    }
+    let e = &v["errors"];
+    let f = |k: &str| e[k].as_f64().unwrap();
+    assert_eq!(f("unmatched"), 0.0);
+    assert_eq!(f("solution_fields"), 0.0);
+    assert!(
+        f("lat_deg") < 1e-12 && f("lon_deg") < 1e-12 && f("alt_m") < 1e-9,
+        "{e}"
+    );
+    assert!(f("cov") < 1e-12, "{e}");
+    assert!(f("enu_euler_deg") < 1e-9, "{e}");
+    assert!(f("tf_vs_pose") == 0.0, "{e}");
+    assert!(f("stamp_ns") <= 1.0, "{e}");
+}
