@@ -54,6 +54,9 @@ fn solution_rows(c: &mut Criterion) {
     });
     g.bench_function("std_format", |b| {
         use std::io::Write;
+        // The same unit conversions as the writer's.
+        const DPH: f64 = 180.0 / std::f64::consts::PI * 3600.0;
+        const MG: f64 = 1000.0 / navfuse::nav::imu_spec::G0;
         let mut out = Vec::with_capacity(1 << 20);
         b.iter(|| {
             out.clear();
@@ -67,8 +70,8 @@ fn solution_rows(c: &mut Criterion) {
                     s.std_pos_ned_m.x, s.std_pos_ned_m.y, s.std_pos_ned_m.z, s.std_v_n_mps.x,
                     s.std_v_n_mps.y, s.std_v_n_mps.z, s.std_euler_rad.x.to_degrees(),
                     s.std_euler_rad.y.to_degrees(), s.std_euler_rad.z.to_degrees(), s.mode.as_str(),
-                    s.sensor.bg_b.x, s.sensor.bg_b.y, s.sensor.bg_b.z, s.sensor.ba_b.x,
-                    s.sensor.ba_b.y, s.sensor.ba_b.z,
+                    s.sensor.bg_b.x * DPH, s.sensor.bg_b.y * DPH, s.sensor.bg_b.z * DPH,
+                    s.sensor.ba_b.x * MG, s.sensor.ba_b.y * MG, s.sensor.ba_b.z * MG,
                 )
                 .unwrap();
             }

@@ -450,14 +450,14 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
             &p(d, ""),
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let o = navfuse(&[
-            "post",
-            "--config",
-            &p(d, "config.toml"),
-            "--imu",
-            &p(d, "imu.csv"),
-            "--gnss",
-            &p(d, "gnss.csv"),
+        // `navfuse post` on the simulated flight's files, with `extra` arguments.
+        let post = |extra: &[&str]| {
+            let (cfg, imu, gnss) = (p(d, "config.toml"), p(d, "imu.csv"), p(d, "gnss.csv"));
+            let mut args = vec!["post", "--config", &cfg, "--imu", &imu, "--gnss", &gnss];
+            args.extend_from_slice(extra);
+            navfuse(&args)
+        };
+        let o = post(&[
             "--reference",
             &p(d, "truth.csv"),
             "--gnss-outages",
@@ -499,19 +499,7 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
         assert!(yaw < 0.06, "seed {seed}: smoothed yaw RMS {yaw}°");
         if seed == "1" {
             // Decimated output: 2 rows per second of the 309 s the smoothed solution covers.
-            let o = navfuse(&[
-                "post",
-                "--config",
-                &p(d, "config.toml"),
-                "--imu",
-                &p(d, "imu.csv"),
-                "--gnss",
-                &p(d, "gnss.csv"),
-                "--rate",
-                "2",
-                "--out",
-                &p(d, "post2"),
-            ]);
+            let o = post(&["--rate", "2", "--out", &p(d, "post2")]);
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
             let rows = std::fs::read_to_string(d.join("post2/smoothed.csv"))
                 .unwrap()

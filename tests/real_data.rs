@@ -467,7 +467,7 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     );
     assert_eq!(r.sum.non_finite_solutions, 0);
     assert_eq!(r.sum.engine.resets, 0);
-    assert!(o.mean_max_inside_m < 8.0, "mean {}", o.mean_max_inside_m);
+    assert!(o.mean_max_inside_m < 7.8, "mean {}", o.mean_max_inside_m);
     assert!(o.max_max_inside_m < 21.3, "max {}", o.max_max_inside_m);
     assert!(r.course.median_abs_deg < 0.5, "{:?}", r.course);
     assert!(r.course.p95_abs_deg < 1.3, "{:?}", r.course);
@@ -593,6 +593,6 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
     // disagreement with the reference solution.
     let dir2 = tempfile::tempdir().unwrap();
     let (f, w3) = post_drive("config/flights/user/drive-installer.toml", dir2.path());
-    assert!(f[0] < 0.72 && f[1] < 2.9, "{f:?}");
-    assert!(w3 > 18.0, "{w3} % within 3σ");
+    assert!(f[0] < 0.72 && f[1] < 2.7, "{f:?}");
+    assert!(w3 > 19.5, "{w3} % within 3σ");
 }

@@ -321,10 +321,11 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     }
     let period = if rate > 0.0 { 1.0 / rate } else { 0.0 };
     let mut trace = post_report::Trace::default();
-    let err_h = |s: &Solution| -> Option<(f64, navfuse::nav::earth::Geodetic)> {
+    // The error against the reference at a solution (NED [m]) and the reference's position.
+    let err_ned = |s: &Solution| -> Option<(Vector3<f64>, navfuse::nav::earth::Geodetic)> {
         let tr = truth.as_ref()?.at(s.t_s, 0.3)?;
         let e = epoch_error(&Estimate::from(s), &tr).pos_ned_m?;
-        Some((e.x.hypot(e.y), tr.pos?))
+        Some((e, tr.pos?))
     };
     let mut dec = Decimator {
         period,
@@ -337,7 +338,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         if let Some(c) = cmp_f.as_mut() {
             c.push(&Estimate::from(f));
         }
-        trace.push_forward(f, err_h(f).map(|x| x.0));
+        trace.push_forward(f, err_ned(f).map(|x| x.0.x.hypot(x.0.y)));
     }
     let mut prev_sm: Option<Solution> = None;
     let mut dec = Decimator {
@@ -354,8 +355,12 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             )?;
             sbet::write_accuracy(&mut wsmr, &s)?;
         }
-        let eh = err_h(&s);
-        trace.push_smoothed(&s, eh.as_ref().map(|x| &x.1), eh.map(|x| x.0));
+        let err = err_ned(&s);
+        trace.push_smoothed(
+            &s,
+            err.as_ref().map(|x| &x.1),
+            err.map(|x| x.0.x.hypot(x.0.y)),
+        );
         if let Some(c) = cmp_s.as_mut() {
             c.push(&Estimate::from(&s));
         }
@@ -363,12 +368,10 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             // The smoother uses every epoch: its error anywhere inside the window counts.
             o.push(&Estimate::from(&s), &[]);
         }
-        if let Some(tr) = truth.as_ref().and_then(|t| t.at(s.t_s, 0.3)) {
-            if let Some(e) = epoch_error(&Estimate::from(&s), &tr).pos_ned_m {
-                w3.n += 1;
-                if e.x.abs() <= 3.0 * s.std_pos_ned_m.x && e.y.abs() <= 3.0 * s.std_pos_ned_m.y {
-                    w3.inside += 1;
-                }
+        if let Some((e, _)) = err {
+            w3.n += 1;
+            if e.x.abs() <= 3.0 * s.std_pos_ned_m.x && e.y.abs() <= 3.0 * s.std_pos_ned_m.y {
+                w3.inside += 1;
             }
         }
         prev_sm = Some(s);

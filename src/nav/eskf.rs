@@ -559,11 +559,6 @@ impl<const N: usize> Eskf<N> {
         self.rts.as_ref().map(|r| r.steps())
     }
 
-    /// Epochs recorded for the backward pass.
-    pub fn smoother_epochs(&self) -> usize {
-        self.rts.as_ref().map_or(0, |r| r.len())
-    }
-
     /// Runs the backward pass over what was recorded (and stops recording).
     pub fn finish_smoother(&mut self, run: u32) -> Option<super::smoother::SmoothedRun> {
         let r = self.rts.take()?;

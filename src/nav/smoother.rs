@@ -124,15 +124,6 @@ impl<const N: usize> RtsRecorder<N> {
         self.steps
     }
 
-    /// Epochs held (for the memory report).
-    pub fn len(&self) -> usize {
-        self.epochs.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.epochs.is_empty()
-    }
-
     fn close(&mut self, nom: Nominal, p: &SMatrix<f64, N, N>) -> bool {
         let n = self.epochs.len();
         let Some(last) = self.epochs.last_mut() else {

@@ -89,9 +89,6 @@ impl Filter {
     pub fn smoother_step(&self) -> Option<u64> {
         with_filter!(self, f => f.smoother_step())
     }
-    pub fn smoother_epochs(&self) -> usize {
-        with_filter!(self, f => f.smoother_epochs())
-    }
 
     pub fn reset_heading(&mut self, yaw_rad: f64, var: f64) {
         with_filter!(self, f => f.reset_heading(yaw_rad, var))

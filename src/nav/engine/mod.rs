@@ -640,11 +640,6 @@ impl Engine {
         std::mem::take(&mut self.smoothed)
     }
 
-    /// Epochs the running filter holds for the backward pass.
-    pub fn smoother_epochs(&self) -> usize {
-        self.filter().map_or(0, |f| f.smoother_epochs())
-    }
-
     /// The current solution, once navigating.
     pub fn solution(&self) -> Option<Solution> {
         if let Phase::Aligning(a) = &self.phase {
