@@ -416,9 +416,12 @@ fn the_node_announces_itself_and_labels_its_payloads() {
             Duration::from_millis(200),
         )
         .await;
+        // history: a token declared before this session met the node's is delivered as a
+        // Put too; without it the first event depends on which side's declarations arrive first.
         let alive = session
             .liveliness()
             .declare_subscriber("navfuse/*/alive")
+            .history(true)
             .await
             .unwrap();
         let poses = session
