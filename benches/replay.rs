@@ -47,7 +47,7 @@ fn solution_rows(c: &mut Criterion) {
         b.iter(|| {
             out.clear();
             for s in &sols {
-                navfuse::sensors::logs::write_solution_row(&mut out, s).unwrap();
+                navfuse::sensors::logs::write_solution_row(&mut out, s, false).unwrap();
             }
             black_box(out.len())
         })

@@ -133,6 +133,15 @@ pub struct FilterSection {
     pub max_imu_gap_s: f64,
     pub reinit_after_gap_s: f64,
     pub max_gnss_lead_s: f64,
+    /// Estimate the GNSS–IMU time offset as a filter state (src/nav/eskf.rs, the calibration block):
+    /// what the timing offsets and estimators leave [s]; its σ goes into the solution.
+    pub time_offset_state: bool,
+    /// Its initial 1-σ [s].
+    pub time_offset_sigma_s: f64,
+    /// Estimate a correction to `gnss.lever_arm_b_m` as filter states.
+    pub lever_arm_state: bool,
+    /// Its initial 1-σ per axis [m].
+    pub lever_arm_sigma_m: f64,
 }
 
 impl Default for FilterSection {
@@ -155,6 +164,10 @@ impl Default for FilterSection {
             max_imu_gap_s: d.max_imu_gap_s,
             reinit_after_gap_s: d.reinit_after_gap_s,
             max_gnss_lead_s: d.max_gnss_lead_s,
+            time_offset_state: d.calib.time_offset,
+            time_offset_sigma_s: d.calib.time_offset_sigma_s,
+            lever_arm_state: d.calib.lever_arm,
+            lever_arm_sigma_m: d.calib.lever_arm_sigma_m,
         }
     }
 }
@@ -549,6 +562,11 @@ impl Config {
             return invalid("filter.reinit_after_gap_s must be ≥ filter.max_imu_gap_s");
         }
         e.max_gnss_lead_s = positive("filter.max_gnss_lead_s", f.max_gnss_lead_s)?;
+        e.calib.time_offset = f.time_offset_state;
+        e.calib.lever_arm = f.lever_arm_state;
+        e.calib.time_offset_sigma_s =
+            positive("filter.time_offset_sigma_s", f.time_offset_sigma_s)?;
+        e.calib.lever_arm_sigma_m = positive("filter.lever_arm_sigma_m", f.lever_arm_sigma_m)?;
         e.timing = crate::nav::timing::TimingConfig {
             imu_latency: self.timing.estimate_imu_latency,
             velocity_offset: self.timing.estimate_velocity_offset,
@@ -669,6 +687,11 @@ impl Config {
             period_s: positive("zupt.period_s", z.period_s)?,
         };
         Ok(e)
+    }
+
+    /// Whether the filter has the calibration states (the solution CSV then has their columns).
+    pub fn calibration_states(&self) -> bool {
+        self.filter.time_offset_state || self.filter.lever_arm_state
     }
 
     /// The replay's mounting and timing.

@@ -14,20 +14,33 @@ fn p(dir: &Path, f: &str) -> String {
     dir.join(f).to_string_lossy().into_owned()
 }
 
+/// `navfuse replay` of the simulated flight in `dir` with its config file `config`, and `extra`.
+fn replay_sim(dir: &Path, config: &str, extra: &[&str]) -> std::process::Output {
+    let (imu, gnss, cfg) = (p(dir, "imu.csv"), p(dir, "gnss.csv"), p(dir, config));
+    let mut args = vec!["replay", "--imu", &imu, "--gnss", &gnss, "--config", &cfg];
+    args.extend_from_slice(extra);
+    navfuse(&args)
+}
+
+/// `navfuse sim` of a built-in scenario into `dir`, which must succeed.
+fn sim(dir: &Path, scenario: &str, seed: &str) {
+    let o = navfuse(&[
+        "sim",
+        "--scenario",
+        scenario,
+        "--seed",
+        seed,
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 #[test]
 fn sim_replay_compare_and_determinism() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let o = navfuse(&[
-        "sim",
-        "--scenario",
-        "straight-steps",
-        "--seed",
-        "3",
-        "--out",
-        d.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    sim(d, "straight-steps", "3");
     for f in ["imu.csv", "gnss.csv", "truth.csv", "config.toml"] {
         assert!(d.join(f).exists(), "{f}");
     }
@@ -211,28 +224,12 @@ fn decode_turns_receiver_logs_into_the_gnss_csv() {
 fn the_reports_csv_carries_the_adaptation_in_force() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let o = navfuse(&[
-        "sim",
-        "--scenario",
-        "s-turns",
-        "--seed",
-        "2",
-        "--out",
-        d.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = navfuse(&[
-        "replay",
-        "--imu",
-        &p(d, "imu.csv"),
-        "--gnss",
-        &p(d, "gnss.csv"),
-        "--config",
-        &p(d, "config.toml"),
-        "--reports",
-        &p(d, "reports.csv"),
-        "--json",
-    ]);
+    sim(d, "s-turns", "2");
+    let o = replay_sim(
+        d,
+        "config.toml",
+        &["--reports", &p(d, "reports.csv"), "--json"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(d.join("reports.csv")).unwrap();
     let mut lines = text.lines();
@@ -440,16 +437,7 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
     for seed in ["1", "2", "3"] {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        let o = navfuse(&[
-            "sim",
-            "--scenario",
-            "s-turns",
-            "--seed",
-            seed,
-            "--out",
-            &p(d, ""),
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        sim(d, "s-turns", seed);
         // `navfuse post` on the simulated flight's files, with `extra` arguments.
         let post = |extra: &[&str]| {
             let (cfg, imu, gnss) = (p(d, "config.toml"), p(d, "imu.csv"), p(d, "gnss.csv"));
@@ -514,4 +502,68 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
             assert_eq!(sbet, rows as u64 * 136);
         }
     }
+}
+
+#[test]
+fn the_calibration_states_add_their_columns_to_the_solution_and_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    sim(d, "s-turns", "4");
+    let mut cfg: toml::Table = std::fs::read_to_string(d.join("config.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let filter = cfg
+        .entry("filter")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        .as_table_mut()
+        .unwrap();
+    filter.insert("time_offset_state".into(), true.into());
+    filter.insert("lever_arm_state".into(), true.into());
+    std::fs::write(d.join("calib.toml"), cfg.to_string()).unwrap();
+    let o = replay_sim(d, "calib.toml", &["--out", &p(d, "sol.csv"), "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(d.join("sol.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let calib = navfuse::sensors::logs::SOLUTION_CALIB_COLUMNS
+        .split(',')
+        .collect::<Vec<_>>();
+    assert_eq!(&header[header.len() - 8..], &calib[..]);
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    // Empty while aligning, numbers once the filter runs; the simulated receiver is on time and the
+    // lever arm as told (0), so the estimates stay near 0 with a σ below their initial one.
+    let mode = header.iter().position(|h| *h == "mode").unwrap();
+    let k = header.len() - 8;
+    assert!(rows.iter().any(|r| r[mode] == "align" && r[k].is_empty()));
+    let last = rows.last().unwrap();
+    let v = |i: usize| last[k + i].parse::<f64>().unwrap();
+    assert!(
+        v(0).abs() < 0.01 && v(1) < 0.1,
+        "time offset {} ± {}",
+        v(0),
+        v(1)
+    );
+    assert!(
+        (v(2).abs() < 0.1) && (v(3).abs() < 0.1),
+        "lever {} {}",
+        v(2),
+        v(3)
+    );
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        j["calibration"]["time_offset_s"]
+            .as_f64()
+            .map(|x| (x * 1e5).round()),
+        Some((v(0) * 1e5).round())
+    );
+    // Without the states the solution keeps its columns as before.
+    let o = replay_sim(d, "config.toml", &["--out", &p(d, "plain.csv")]);
+    assert!(o.status.success());
+    let text = std::fs::read_to_string(d.join("plain.csv")).unwrap();
+    assert_eq!(
+        text.lines().next().unwrap(),
+        navfuse::sensors::logs::SOLUTION_HEADER
+    );
 }

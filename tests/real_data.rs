@@ -455,8 +455,12 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
         Some("period=60,length=15,speed=3"),
     );
     let o = r.outages.unwrap();
-    // Measured: largest error inside the 8 windows mean 7.43 m, max 20.76 m (hand-made config 7.55 /
-    // 20.02 m, installer only 8.88 / 20.49 m); yaw − course median 0.35°, p95 1.03°; 0 resets.
+    // The latency was timed: the filter refines it as a state from a σ of 0.02 s.
+    assert_eq!(t["filter"]["time_offset_state"].as_bool(), Some(true));
+    assert_eq!(t["filter"]["time_offset_sigma_s"].as_float(), Some(0.02));
+    // Measured: largest error inside the 8 windows mean 7.60 m, max 20.90 m (7.43 / 20.76 m with the
+    // state off; hand-made config 7.55 / 20.02 m, installer only 8.88 / 20.49 m); yaw − course median
+    // 0.41°, p95 1.12°; 0 resets.
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,
@@ -482,6 +486,11 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
     assert!(
         t.get("timing")
             .is_none_or(|x| x.get("imu_offset_s").is_none())
+    );
+    // … and the time-offset state stays off (from a wide σ it wandered: 96 confidently wrong epochs).
+    assert!(
+        t.get("filter")
+            .is_none_or(|x| x.get("time_offset_state").is_none())
     );
     let tov = t["gnss"]["velocity_time_offset_s"].as_float().unwrap();
     assert!((tov + 0.13).abs() < 0.015, "velocity_time_offset_s {tov}");

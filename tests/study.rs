@@ -206,8 +206,8 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
     let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
     let plan = study.plan().unwrap();
-    assert_eq!(plan.cases.len(), 35);
-    assert_eq!(plan.n_runs(), 35 * 31);
+    assert_eq!(plan.cases.len(), 41);
+    assert_eq!(plan.n_runs(), 41 * 31);
     let case = |g: &str, v: &str| {
         plan.cases
             .iter()
@@ -231,8 +231,8 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
     assert_eq!(c.vibration.accel_rms_mps2, 3.0);
     assert!((c.vibration.gyro_rms_radps.to_degrees() - 3.0).abs() < 1e-12);
     // Cells the whole study measured clean (31 seeds: no diverged run, no confidently wrong
-    // epoch), on 4 seeds each here: ×0.1 and ×10 mismatches, 400 Hz, 5 Hz GNSS, the lever arm, no
-    // IMU spec at all.
+    // epoch), on 4 seeds each here: ×0.1 and ×10 mismatches, 400 Hz, 5 Hz GNSS (on time, and 0.1 s
+    // late with the time-offset state), the lever arm, no IMU spec at all.
     for (g, v) in [
         ("white-noise", "10.0"),
         ("bias-instability", "10.0"),
@@ -240,6 +240,12 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
         ("all-together", "0.1"),
         ("imu-rate", "400.0"),
         ("gnss-rate-latency", "gnss.latency_s=0.0;gnss.rate_hz=5.0"),
+        // 0.1 s of untold latency at 5 Hz: every run diverges without the time-offset state; with it
+        // none, converged within 15 s (31 seeds).
+        (
+            "gnss-latency-time-offset-state",
+            "gnss.latency_s=0.1;gnss.rate_hz=5.0",
+        ),
         ("lever-arm-1.5m", ""),
         ("no-imu-spec", ""),
     ] {

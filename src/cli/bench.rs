@@ -2,7 +2,8 @@
 //!
 //! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS, 15 states), as the design
 //!    target states it.
-//!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring).
+//!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring), and
+//!    once given with the time-offset and lever-arm states (19 states).
 //! 2. The full replay from CSV files (parsing included, no solution written).
 //! 3. Peak memory of `navfuse replay` on a log and on one four times as long, each in a child process.
 
@@ -76,8 +77,16 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     if let InitMethod::Level(y) = &mut unknown.init.method {
         *y = YawInit::Unknown(AlignConfig::default());
     }
+    // The calibration states on (19 states): what `filter.time_offset_state` costs.
+    let mut calib = given;
+    calib.calib.time_offset = true;
+    calib.calib.lever_arm = true;
     let t0 = f.traj.truth[0].t_s;
-    for (label, cfg) in [("heading given", &given), ("heading unknown", &unknown)] {
+    for (label, cfg) in [
+        ("heading given", &given),
+        ("heading unknown", &unknown),
+        ("given, 19 states", &calib),
+    ] {
         let mut rates = Vec::new();
         for _ in 0..repeat {
             let t = Instant::now();
@@ -89,7 +98,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         }
         let m = median(rates.clone());
         println!(
-            "  engine, {label:<15}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
+            "  engine, {label:<16}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
             m,
             1e6 / m,
             rates.iter().cloned().fold(f64::INFINITY, f64::min),

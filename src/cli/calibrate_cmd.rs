@@ -320,6 +320,30 @@ fn decide(base: &Config, base_table: toml::Table, cal: &Calibration) -> Written 
             "calibrate: the velocity time of validity is not determined (no accelerations with positions and velocities); the base's value is kept"
         ),
     }
+    // What the correlation leaves (its σ, and a latency that moves with the receiver's load) the
+    // filter refines in flight as a state (src/nav/eskf.rs, the calibration block) — only where the
+    // motion timed the latency: at walking pace the state has little to see and, started wide,
+    // wanders (the walk: 96 confidently wrong epochs with it from σ 0.1 s, 54 without).
+    match cal.imu_latency.filter(|l| l.sigma_s <= MAX_TIMING_SIGMA_S) {
+        Some(l) => {
+            let sigma_dt = (3.0 * l.sigma_s).max(0.02);
+            w.set(
+                "filter",
+                "time_offset_state",
+                toml::Value::Boolean(true),
+                &["refine the GNSS–IMU time offset in flight as a filter state (its σ is in the solution)".into()],
+            );
+            w.set(
+                "filter",
+                "time_offset_sigma_s",
+                toml::Value::Float((sigma_dt * 1e4).round() / 1e4),
+                &["its initial σ: three times the latency estimate's σ, at least 0.02 s".into()],
+            );
+        }
+        None => eprintln!(
+            "calibrate: the time-offset state is left off (the latency was not determined)"
+        ),
+    }
     w
 }
 

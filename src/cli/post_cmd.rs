@@ -13,7 +13,7 @@ use navfuse::nav::eskf::euler_std_from_phi_cov;
 use navfuse::nav::smoother::{SmoothedRun, apply, correction_at};
 use navfuse::nav::{Engine, Solution};
 use navfuse::replay::{self, OutagePlan};
-use navfuse::sensors::logs::{GnssLogReader, ImuLogReader, SOLUTION_HEADER, write_solution_row};
+use navfuse::sensors::logs::{GnssLogReader, ImuLogReader, solution_header, write_solution_row};
 use navfuse::sensors::sbet;
 use std::io::Write;
 use std::path::PathBuf;
@@ -306,8 +306,9 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     let mut ws = create(&a.out.join("smoothed.csv"))?;
     let mut wsbet = create(&a.out.join("trajectory.sbet"))?;
     let mut wsmr = create(&a.out.join("trajectory.smrmsg"))?;
-    writeln!(wf, "{SOLUTION_HEADER}")?;
-    writeln!(ws, "{SOLUTION_HEADER}")?;
+    let calib_cols = cfg.calibration_states();
+    writeln!(wf, "{}", solution_header(calib_cols))?;
+    writeln!(ws, "{}", solution_header(calib_cols))?;
     let mut cmp_f = truth.as_ref().map(|t| Comparer::new(t, 0.0));
     let mut cmp_s = truth.as_ref().map(|t| Comparer::new(t, 0.0));
     let mut sm_out = match &truth {
@@ -333,7 +334,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     };
     for f in &forward {
         if dec.due(f.t_s) {
-            write_solution_row(&mut wf, f)?;
+            write_solution_row(&mut wf, f, calib_cols)?;
         }
         if let Some(c) = cmp_f.as_mut() {
             c.push(&Estimate::from(f));
@@ -348,7 +349,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     for f in final_fwd {
         let s = smoothed(f, final_runs);
         if dec.due(s.t_s) {
-            write_solution_row(&mut ws, &s)?;
+            write_solution_row(&mut ws, &s, calib_cols)?;
             sbet::write_record(
                 &mut wsbet,
                 &sbet::Record::from_solution(&s, prev_sm.as_ref()),

@@ -9,7 +9,7 @@ use navfuse::eval::outage::OutageScorer;
 use navfuse::nav::{Engine, Mode};
 use navfuse::replay::{self, OutagePlan};
 use navfuse::sensors::logs::{
-    GnssLogReader, ImuLogReader, NavLogReader, REPORT_HEADER, SOLUTION_HEADER, write_report_row,
+    GnssLogReader, ImuLogReader, NavLogReader, REPORT_HEADER, solution_header, write_report_row,
     write_solution_row,
 };
 use serde::Serialize;
@@ -75,6 +75,27 @@ struct ReplayOutput<'a> {
     imu_latency_s: f64,
     imu_latency_estimate: Option<navfuse::nav::timing::TimeEstimate>,
     velocity_time_offset_s: f64,
+    /// The calibration states at the end (`filter.time_offset_state`, `filter.lever_arm_state`).
+    calibration: Option<CalibJson>,
+}
+
+#[derive(serde::Serialize)]
+struct CalibJson {
+    time_offset_s: f64,
+    std_time_offset_s: f64,
+    lever_arm_b_m: [f64; 3],
+    std_lever_arm_m: [f64; 3],
+}
+
+impl From<navfuse::nav::CalibEstimate> for CalibJson {
+    fn from(c: navfuse::nav::CalibEstimate) -> Self {
+        CalibJson {
+            time_offset_s: c.time_offset_s,
+            std_time_offset_s: c.std_time_offset_s,
+            lever_arm_b_m: c.lever_arm_b.into(),
+            std_lever_arm_m: c.std_lever_arm_m.into(),
+        }
+    }
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
@@ -113,10 +134,11 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         (Some(t), Some(o)) => Some(OutageScorer::new(t, &o.windows)),
         _ => None,
     };
+    let calib_cols = cfg.calibration_states();
     let mut writer = match &a.out {
         Some(p) => {
             let mut w = create(p)?;
-            writeln!(w, "{SOLUTION_HEADER}")?;
+            writeln!(w, "{}", solution_header(cfg.calibration_states()))?;
             Some(w)
         }
         None => None,
@@ -165,7 +187,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         }
         if let Some(w) = writer.as_mut() {
             if s.t_s >= next_out - 1e-9 {
-                if let Err(e) = write_solution_row(w, s) {
+                if let Err(e) = write_solution_row(w, s, calib_cols) {
                     write_err.get_or_insert(e);
                 }
                 next_out = if period > 0.0 { s.t_s + period } else { s.t_s };
@@ -214,6 +236,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             imu_latency_s: engine.imu_latency().0,
             imu_latency_estimate: engine.imu_latency().1,
             velocity_time_offset_s: engine.velocity_time_offset_s(),
+            calibration: engine.solution().and_then(|s| s.calib).map(CalibJson::from),
         };
         println!("{}", serde_json::to_string_pretty(&o)?);
         return Ok(());
@@ -267,6 +290,13 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         engine.velocity_time_offset_s(),
         fmt_est(engine.velocity_offset_estimate())
     );
+    if let Some(c) = engine.solution().and_then(|s| s.calib) {
+        let (l, sl) = (c.lever_arm_b, c.std_lever_arm_m);
+        println!(
+            "  calibration states at the end: GNSS time offset {:+.4} ± {:.4} s; lever arm [{:.3}, {:.3}, {:.3}] ± [{:.3}, {:.3}, {:.3}] m",
+            c.time_offset_s, c.std_time_offset_s, l.x, l.y, l.z, sl.x, sl.y, sl.z
+        );
+    }
     if let Some(v) = engine.vibration() {
         let g = v.q_gyro.map(|q| q.sqrt().to_degrees() * 60.0);
         let f = v.q_accel.map(|q| q.sqrt() * 60.0);

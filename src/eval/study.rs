@@ -19,6 +19,7 @@
 //! | `gnss.obs_error_scale` | the seed's GNSS error factor: scales the position σ (0.5, 0.5, 1.5 m) and, because our filter also uses the receiver's velocity, the velocity σ |
 //! | `gnss.grade` | `rtk` (0.02 m, 0.01 m/s), `standard` (0.5 m, 0.05 m/s), `degraded` (3 m, 0.3 m/s); vertical σ 3× |
 //! | `gnss.std_pos_m` (horizontal; vertical 3×), `gnss.std_vel_mps`, `gnss.rate_hz`, `gnss.latency_s`, `gnss.lever_arm_x_m` / `_y_m` / `_z_m` | the simulated receiver (the filter is told the σ and the lever arm, not the latency) |
+//! | `filter.time_offset_state`, `filter.lever_arm_state` | 1 gives the filter its GNSS time-offset / lever-arm states (0: off, the default) |
 //! | `init.heading_error_deg` | initial heading error of the aligner's first guess [deg], or `"uniform"` (±180°, drawn from the seed: the default) |
 //!
 //! `filter_model = "central"` (the seed's design) keeps the filter's IMU model at the group's central
@@ -172,6 +173,8 @@ pub struct RunSetup {
     pub heading_error_deg: Option<f64>,
     /// Airframe vibration on the simulated IMU.
     pub vibration: Vibration,
+    /// The filter's calibration states (time offset, lever arm).
+    pub calib: crate::nav::CalibStates,
 }
 
 /// One run's identity.
@@ -270,6 +273,7 @@ struct Draft {
     vibration: Vibration,
     /// The filter gets navfuse's default spec, as a user who gives no `[imu]` table.
     filter_default: bool,
+    calib: crate::nav::CalibStates,
 }
 
 /// A physical sensor model with its error terms multiplied by `k` (white, instability, turn-on).
@@ -403,6 +407,8 @@ fn apply(d: &mut Draft, name: &str, v: &ParamValue) -> Result<(), StudyError> {
                 _ => return Err(perr("\"default\" (navfuse's default spec) or \"study\"")),
             }
         }
+        "filter.time_offset_state" => d.calib.time_offset = v.num(name)? != 0.0,
+        "filter.lever_arm_state" => d.calib.lever_arm = v.num(name)? != 0.0,
         "init.heading_error_deg" => {
             d.heading_error_deg = match v {
                 ParamValue::Text(t) if t == "uniform" => None,
@@ -490,6 +496,7 @@ impl Study {
                     scale: [1.0; 3],
                     vibration: Vibration::default(),
                     filter_default: false,
+                    calib: crate::nav::CalibStates::default(),
                 };
                 for (k, v) in &g.set {
                     apply(&mut base, k, v)?;
@@ -576,6 +583,7 @@ impl Study {
                             gnss: d.gnss,
                             heading_error_deg: d.heading_error_deg,
                             vibration: d.vibration,
+                            calib: d.calib,
                         },
                     });
                 }
@@ -660,6 +668,7 @@ impl Plan {
         if let InitMethod::Level(y) = &mut cfg.init.method {
             *y = YawInit::Unknown(align);
         }
+        cfg.calib = s.calib;
         let truth = truth_records(traj);
         let t0 = traj.truth[0].t_s;
         let t1 = traj.truth.last().map(|t| t.t_s).unwrap_or(t0);

@@ -11,7 +11,14 @@
 //!   `q_nb ← Exp(φ) ⊗ q_nb`;
 //! - `BG`, `BA`: gyro [rad/s] and accelerometer [m/s²] bias, body frame, first-order Gauss–Markov
 //!   (random walk when τ = ∞);
-//! - `SG`, `SA` (21-state filter only): gyro and accelerometer scale-factor errors [-].
+//! - `SG`, `SA` (21-state filter only): gyro and accelerometer scale-factor errors [-];
+//! - the calibration block (19- and 25-state filters, the last four states, [`idx::cal`]): the GNSS
+//!   time offset `δt` [s] (a measurement applied at filter time t describes the antenna at t − δt:
+//!   whatever latency the configuration and the timing estimator did not remove) and the correction
+//!   `δl^b` [m] to the configured lever arm, both random walks. Measurement model:
+//!   `p̃ = p + C_nb·(l + δl) − v^n·δt`, `ṽ = v_ant(l + δl) − a^n·δt`, with `a^n` the kinematic
+//!   acceleration of the mechanization over the last 0.2 s (Li & Mourikis, "Online temporal
+//!   calibration for camera–IMU systems", IJRR 2014, do the same for a camera's time offset).
 //!
 //! Sensor model: `ω̃ = (I + diag(s_g))·ω + b_g + n_g`, `f̃ = (I + diag(s_a))·f + b_a + n_a`.
 
@@ -35,15 +42,37 @@ pub mod idx {
     pub const N15: usize = 15;
     /// Size of the filter with gyro and accelerometer scale factors.
     pub const N21: usize = 21;
+    /// 15 states and the calibration block (time offset, lever-arm correction).
+    pub const N19: usize = 19;
+    /// 21 states and the calibration block.
+    pub const N25: usize = 25;
+    /// Whether a filter of size `n` has the scale-factor states.
+    pub const fn has_scale(n: usize) -> bool {
+        n == N21 || n == N25
+    }
+    /// Whether a filter of size `n` has the calibration block.
+    pub const fn has_cal(n: usize) -> bool {
+        n == N19 || n == N25
+    }
+    /// Index of the time offset in a filter of size `n` with the calibration block; the lever-arm
+    /// correction (x, y, z body) follows it.
+    pub const fn cal(n: usize) -> usize {
+        n - 4
+    }
 }
 
-/// Estimated IMU errors (body frame).
+/// Estimated IMU errors (body frame) and, with the calibration states, the installation's.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SensorErrors {
     pub bg_b: Vector3<f64>,
     pub ba_b: Vector3<f64>,
     pub sg_b: Vector3<f64>,
     pub sa_b: Vector3<f64>,
+    /// GNSS time offset left after the configured and estimated latency: a fix applied at t
+    /// describes t − `gnss_dt_s` [s] (0 without the calibration states).
+    pub gnss_dt_s: f64,
+    /// Correction to the configured lever arm, body frame [m] (0 without the calibration states).
+    pub dlever_b: Vector3<f64>,
 }
 
 impl SensorErrors {
@@ -65,7 +94,9 @@ impl SensorErrors {
             .chain(self.ba_b.iter())
             .chain(self.sg_b.iter())
             .chain(self.sa_b.iter())
+            .chain(self.dlever_b.iter())
             .all(|v| v.is_finite())
+            && self.gnss_dt_s.is_finite()
     }
 }
 
@@ -103,6 +134,10 @@ pub struct ProcessModel {
     pub accel_scale: Markov,
     /// Position random walk density² [m²/s].
     pub q_pos: f64,
+    /// Random-walk densities² of the calibration states: time offset [s²/s], lever arm [m²/s]
+    /// (0 holds a state where it started).
+    pub q_time_offset: f64,
+    pub q_lever: f64,
 }
 
 impl ProcessModel {
@@ -128,6 +163,10 @@ impl ProcessModel {
                 q: (spec.accel_scale_sigma * 1e-3).powi(2) / 3600.0,
             },
             q_pos: spec.position_rw * spec.position_rw,
+            // A latency that wanders by 1 ms and a lever arm by 1 mm per √minute: enough to follow a
+            // changed USB or receiver pipeline without letting noise move them.
+            q_time_offset: 1e-6 / 60.0,
+            q_lever: 1e-6 / 60.0,
         }
     }
 }
@@ -205,6 +244,8 @@ pub struct VarianceFloors {
     pub bias_gyro: f64,
     pub bias_accel: f64,
     pub scale: f64,
+    pub time_offset_s2: f64,
+    pub lever_m2: f64,
 }
 
 impl Default for VarianceFloors {
@@ -216,11 +257,13 @@ impl Default for VarianceFloors {
             bias_gyro: 1e-18,
             bias_accel: 1e-14,
             scale: 1e-14,
+            time_offset_s2: 1e-14,
+            lever_m2: 1e-14,
         }
     }
 }
 
-/// The error-state filter with `N` = 15 or 21 states.
+/// The error-state filter with `N` = 15 or 21 states, or either with the calibration block (19, 25).
 #[derive(Debug, Clone)]
 pub struct Eskf<const N: usize> {
     pub nav: NavState,
@@ -242,7 +285,14 @@ pub struct Eskf<const N: usize> {
     gate: GateTable,
     /// What a backward (RTS) pass needs, when post-processing (src/nav/smoother.rs).
     rts: Option<Box<super::smoother::RtsRecorder<N>>>,
+    /// Kinematic acceleration a^n of the mechanization, low-passed over ~0.2 s (for the time-offset
+    /// state's velocity Jacobian), and the velocity at the last covariance propagation.
+    acc_n: Vector3<f64>,
+    v_at_flush: Vector3<f64>,
 }
+
+/// Low-pass time constant of [`Eskf`]'s kinematic acceleration [s].
+const ACC_N_TAU_S: f64 = 0.2;
 
 /// χ² thresholds of an innovation gate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -289,7 +339,8 @@ pub struct InitialSigma {
 }
 
 impl<const N: usize> Eskf<N> {
-    const HAS_SCALE: bool = N >= idx::N21;
+    const HAS_SCALE: bool = idx::has_scale(N);
+    const HAS_CAL: bool = idx::has_cal(N);
 
     pub fn new(
         nav: NavState,
@@ -299,8 +350,8 @@ impl<const N: usize> Eskf<N> {
         cov_interval_s: f64,
     ) -> Self {
         assert!(
-            N == idx::N15 || N == idx::N21,
-            "the filter has 15 or 21 states"
+            N == idx::N15 || N == idx::N21 || N == idx::N19 || N == idx::N25,
+            "the filter has 15, 19, 21 or 25 states"
         );
         let mut p = SMatrix::<f64, N, N>::zeros();
         for i in 0..3 {
@@ -328,9 +379,61 @@ impl<const N: usize> Eskf<N> {
             std: StateStd::default(),
             gate: GateTable::new(0.9999),
             rts: None,
+            acc_n: Vector3::zeros(),
+            v_at_flush: nav.v_n,
         };
         f.apply_floors();
         f
+    }
+
+    /// Initial 1-σ of the calibration states (no-op without them): time offset [s], lever-arm
+    /// correction per axis [m]. A σ of 0 holds that state at its value.
+    pub fn set_calibration_sigma(&mut self, time_offset_s: f64, lever_m: f64) {
+        if !Self::HAS_CAL {
+            return;
+        }
+        let c = idx::cal(N);
+        for (k, s) in [
+            (c, time_offset_s),
+            (c + 1, lever_m),
+            (c + 2, lever_m),
+            (c + 3, lever_m),
+        ] {
+            for j in 0..N {
+                self.p[(k, j)] = 0.0;
+                self.p[(j, k)] = 0.0;
+            }
+            self.p[(k, k)] = s * s;
+        }
+        self.apply_floors();
+    }
+
+    /// 1-σ of the calibration states (time offset [s], lever-arm correction [m]), if present.
+    pub fn calibration_std(&self) -> Option<(f64, Vector3<f64>)> {
+        if !Self::HAS_CAL {
+            return None;
+        }
+        let c = idx::cal(N);
+        let d = |i: usize| self.p[(i, i)].max(0.0).sqrt();
+        Some((d(c), Vector3::new(d(c + 1), d(c + 2), d(c + 3))))
+    }
+
+    /// The lever arm the measurement model uses: the configured one plus the estimated correction.
+    fn lever(&self, configured_b: &Vector3<f64>) -> Vector3<f64> {
+        if Self::HAS_CAL {
+            configured_b + self.err.dlever_b
+        } else {
+            *configured_b
+        }
+    }
+
+    /// The time offset the measurement model uses (0 without the calibration states).
+    fn time_offset(&self) -> f64 {
+        if Self::HAS_CAL {
+            self.err.gnss_dt_s
+        } else {
+            0.0
+        }
     }
 
     /// Sets the χ² gate probability of the GNSS and zero-velocity updates.
@@ -427,6 +530,12 @@ impl<const N: usize> Eskf<N> {
         }
         let omega = self.acc_dtheta / t;
         let f_b = self.acc_dvel / t;
+        let a = (
+            (self.nav.v_n - self.v_at_flush) / t,
+            (t / ACC_N_TAU_S).min(1.0),
+        );
+        self.acc_n += (a.0 - self.acc_n) * a.1;
+        self.v_at_flush = self.nav.v_n;
         self.propagate_covariance(&omega, &f_b, t);
         self.acc_dtheta = Vector3::zeros();
         self.acc_dvel = Vector3::zeros();
@@ -507,6 +616,13 @@ impl<const N: usize> Eskf<N> {
         for i in 0..3 {
             qd[idx::POS + i] = self.model.q_pos * t;
         }
+        if Self::HAS_CAL {
+            let c = idx::cal(N);
+            qd[c] = self.model.q_time_offset * t;
+            for i in 1..4 {
+                qd[c + i] = self.model.q_lever * t;
+            }
+        }
         // Φ·P·Φᵀ with Φ = I + F·t: A = P + t·F·P, then A·Φᵀ = A + t·(F·Aᵀ)ᵀ.
         let a = self.p + Self::f_times(&f, &self.p) * t;
         let mut p = a + Self::f_times(&f, &a.transpose()).transpose() * t;
@@ -571,14 +687,15 @@ impl<const N: usize> Eskf<N> {
 
     fn apply_floors(&mut self) {
         let fl = self.floors;
-        let mut floor = |base: usize, v: f64| {
-            for i in base..base + 3 {
+        let mut floor_n = |base: usize, n: usize, v: f64| {
+            for i in base..base + n {
                 // NaN compares false: it is replaced too.
                 if self.p[(i, i)].is_nan() || self.p[(i, i)] < v {
                     self.p[(i, i)] = v;
                 }
             }
         };
+        let mut floor = |base: usize, v: f64| floor_n(base, 3, v);
         floor(idx::POS, fl.pos_m2);
         floor(idx::VEL, fl.vel_m2ps2);
         floor(idx::ATT, fl.att_rad2);
@@ -588,17 +705,23 @@ impl<const N: usize> Eskf<N> {
             floor(idx::SG, fl.scale);
             floor(idx::SA, fl.scale);
         }
+        if Self::HAS_CAL {
+            let c = idx::cal(N);
+            floor_n(c, 1, fl.time_offset_s2);
+            floor_n(c + 1, 3, fl.lever_m2);
+        }
         self.apply_ceilings();
         self.refresh_std();
     }
 
     /// Caps each variance at what no aircraft state can be uncertain beyond (10 km, 300 m/s, 5 rad
-    /// of attitude, 10 °/s and 1 g of bias, a scale error of 1), scaling its row and column alike
+    /// of attitude, 10 °/s and 1 g of bias, a scale error of 1, 1 s of time offset, 10 m of lever arm),
+    /// scaling its row and column alike
     /// (P ← D·P·D, still positive definite). Repeated fading or divergence inflation could otherwise
     /// grow P without bound until the corrections overflow to non-finite states.
     fn apply_ceilings(&mut self) {
-        let mut cap = |base: usize, max_var: f64| {
-            for i in base..base + 3 {
+        let mut cap = |base: usize, n: usize, max_var: f64| {
+            for i in base..base + n {
                 let v = self.p[(i, i)];
                 if v > max_var {
                     let d = (max_var / v).sqrt();
@@ -609,14 +732,18 @@ impl<const N: usize> Eskf<N> {
                 }
             }
         };
-        cap(idx::POS, 1e8);
-        cap(idx::VEL, 9e4);
-        cap(idx::ATT, 25.0);
-        cap(idx::BG, 10f64.to_radians().powi(2));
-        cap(idx::BA, 96.2);
+        cap(idx::POS, 3, 1e8);
+        cap(idx::VEL, 3, 9e4);
+        cap(idx::ATT, 3, 25.0);
+        cap(idx::BG, 3, 10f64.to_radians().powi(2));
+        cap(idx::BA, 3, 96.2);
         if Self::HAS_SCALE {
-            cap(idx::SG, 1.0);
-            cap(idx::SA, 1.0);
+            cap(idx::SG, 3, 1.0);
+            cap(idx::SA, 3, 1.0);
+        }
+        if Self::HAS_CAL {
+            cap(idx::cal(N), 1, 1.0);
+            cap(idx::cal(N) + 1, 3, 100.0);
         }
     }
 
@@ -624,11 +751,19 @@ impl<const N: usize> Eskf<N> {
     /// The innovation is expressed as a NED vector [m] by [`Self::position_innovation`].
     pub fn position_jacobian(&self, lever_arm_b: &Vector3<f64>) -> SMatrix<f64, 3, N> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
+        let lever_arm_b = &self.lever(lever_arm_b);
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, idx::POS)
             .copy_from(&Matrix3::identity());
         h.fixed_view_mut::<3, 3>(0, idx::ATT)
             .copy_from(&(-skew(&(c_nb * lever_arm_b))));
+        if Self::HAS_CAL {
+            let c = idx::cal(N);
+            h.fixed_view_mut::<3, 3>(0, idx::VEL)
+                .copy_from(&(-Matrix3::identity() * self.time_offset()));
+            h.fixed_view_mut::<3, 1>(0, c).copy_from(&(-self.nav.v_n));
+            h.fixed_view_mut::<3, 3>(0, c + 1).copy_from(&c_nb);
+        }
         h
     }
 
@@ -640,7 +775,7 @@ impl<const N: usize> Eskf<N> {
     ) -> Vector3<f64> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
         let e = EarthAt::new(&self.nav.pos);
-        let l_n = c_nb * lever_arm_b;
+        let l_n = c_nb * self.lever(lever_arm_b);
         let mut dlon = meas.lon_rad - self.nav.pos.lon_rad;
         if dlon > std::f64::consts::PI {
             dlon -= 2.0 * std::f64::consts::PI;
@@ -652,9 +787,11 @@ impl<const N: usize> Eskf<N> {
             dlon * e.rn_h * e.cos_lat,
             -(meas.alt_m - self.nav.pos.alt_m),
         ) - l_n
+            + self.nav.v_n * self.time_offset()
     }
 
-    /// Antenna velocity predicted from the state, NED [m/s], for the corrected body rate `omega_ib_b`.
+    /// Antenna velocity predicted from the state, NED [m/s], for the corrected body rate `omega_ib_b`
+    /// (at `gnss_dt_s` before now: the velocity measurement's model).
     pub fn antenna_velocity(
         &self,
         lever_arm_b: &Vector3<f64>,
@@ -663,7 +800,15 @@ impl<const N: usize> Eskf<N> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
         let e = EarthAt::new(&self.nav.pos);
         let w_in = e.omega_ie_n + e.omega_en_n(&self.nav.v_n);
-        self.nav.v_n + c_nb * omega_ib_b.cross(lever_arm_b) - w_in.cross(&(c_nb * lever_arm_b))
+        let lever_arm_b = &self.lever(lever_arm_b);
+        self.nav.v_n + c_nb * omega_ib_b.cross(lever_arm_b)
+            - w_in.cross(&(c_nb * lever_arm_b))
+            - self.acc_n * self.time_offset()
+    }
+
+    /// The kinematic acceleration the time-offset state's velocity model uses, NED [m/s²].
+    pub fn kinematic_acceleration(&self) -> &Vector3<f64> {
+        &self.acc_n
     }
 
     /// Jacobian of [`Self::antenna_velocity`] w.r.t. the error state.
@@ -675,6 +820,7 @@ impl<const N: usize> Eskf<N> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
         let e = EarthAt::new(&self.nav.pos);
         let w_in = e.omega_ie_n + e.omega_en_n(&self.nav.v_n);
+        let lever_arm_b = &self.lever(lever_arm_b);
         let l_n = c_nb * lever_arm_b;
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h.fixed_view_mut::<3, 3>(0, idx::VEL)
@@ -687,6 +833,12 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_SCALE {
             h.fixed_view_mut::<3, 3>(0, idx::SG)
                 .copy_from(&(h_bg * Matrix3::from_diagonal(omega_ib_b)));
+        }
+        if Self::HAS_CAL {
+            let c = idx::cal(N);
+            h.fixed_view_mut::<3, 1>(0, c).copy_from(&(-self.acc_n));
+            h.fixed_view_mut::<3, 3>(0, c + 1)
+                .copy_from(&(c_nb * skew(omega_ib_b) - skew(&w_in) * c_nb));
         }
         h
     }
@@ -740,7 +892,10 @@ impl<const N: usize> Eskf<N> {
         nav.pos.lat_rad += dx[idx::POS] / e.rm_h;
         nav.pos.lon_rad += dx[idx::POS + 1] / (e.rn_h * e.cos_lat);
         nav.pos.alt_m -= dx[idx::POS + 2];
-        nav.v_n += dx.fixed_rows::<3>(idx::VEL);
+        let dv = dx.fixed_rows::<3>(idx::VEL);
+        nav.v_n += dv;
+        // The correction is no acceleration.
+        self.v_at_flush += dv;
         let phi: Vector3<f64> = dx.fixed_rows::<3>(idx::ATT).into();
         nav.q_nb = quat_from_rotvec(&phi) * nav.q_nb;
         nav.q_nb.renormalize();
@@ -749,6 +904,11 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_SCALE {
             self.err.sg_b += dx.fixed_rows::<3>(idx::SG);
             self.err.sa_b += dx.fixed_rows::<3>(idx::SA);
+        }
+        if Self::HAS_CAL {
+            let c = idx::cal(N);
+            self.err.gnss_dt_s += dx[c];
+            self.err.dlever_b += dx.fixed_rows::<3>(c + 1);
         }
     }
 
@@ -802,7 +962,7 @@ impl<const N: usize> Eskf<N> {
             // The reset must fall on a covariance epoch for the backward pass to carry it.
             self.flush_covariance();
         }
-        let l_n = self.nav.q_nb * lever_arm_b;
+        let l_n = self.nav.q_nb * self.lever(lever_arm_b);
         self.nav.pos = antenna.offset_ned(&(-l_n));
         let mut clear = |base: usize, s: &Vector3<f64>| {
             for i in 0..3 {
@@ -816,6 +976,7 @@ impl<const N: usize> Eskf<N> {
         clear(idx::POS, std_pos);
         if let Some((v, s)) = v_n {
             self.nav.v_n = *v;
+            self.v_at_flush = *v;
             clear(idx::VEL, s);
         }
         self.apply_floors();
@@ -913,7 +1074,7 @@ pub fn error_dynamics<const N: usize>(
     omega_ib_b: &Vector3<f64>,
     f_b: &Vector3<f64>,
 ) -> SMatrix<f64, N, N> {
-    let has_scale = N >= idx::N21;
+    let has_scale = idx::has_scale(N);
     let mut f = SMatrix::<f64, N, N>::zeros();
     let e = EarthAt::new(&nav.pos);
     let v = &nav.v_n;
@@ -1109,6 +1270,8 @@ mod tests {
                 ba_b: Vector3::new(0.02, -0.01, 0.03),
                 sg_b: Vector3::new(1e-3, -2e-3, 5e-4),
                 sa_b: Vector3::new(-1e-3, 2e-3, 1e-3),
+                gnss_dt_s: 0.03,
+                dlever_b: Vector3::new(0.05, -0.02, 0.1),
             },
         )
     }
@@ -1152,13 +1315,34 @@ mod tests {
             .copy_from(&(te.bg_b - ee.bg_b));
         d.fixed_rows_mut::<3>(idx::BA)
             .copy_from(&(te.ba_b - ee.ba_b));
-        if N >= 21 {
+        if idx::has_scale(N) {
             d.fixed_rows_mut::<3>(idx::SG)
                 .copy_from(&(te.sg_b - ee.sg_b));
             d.fixed_rows_mut::<3>(idx::SA)
                 .copy_from(&(te.sa_b - ee.sa_b));
         }
+        if idx::has_cal(N) {
+            let c = idx::cal(N);
+            d[c] = te.gnss_dt_s - ee.gnss_dt_s;
+            d.fixed_rows_mut::<3>(c + 1)
+                .copy_from(&(te.dlever_b - ee.dlever_b));
+        }
         d
+    }
+
+    /// Finite-difference step per state of a filter of size `N`.
+    fn fd_scales<const N: usize>(nav: &[f64; 15], scale: f64, cal: [f64; 2]) -> [f64; N] {
+        let mut s = [0.0; N];
+        s[..15].copy_from_slice(nav);
+        if idx::has_scale(N) {
+            s[15..21].fill(scale);
+        }
+        if idx::has_cal(N) {
+            let c = idx::cal(N);
+            s[c] = cal[0];
+            s[c + 1..].fill(cal[1]);
+        }
+        s
     }
 
     fn check_f<const N: usize>() {
@@ -1169,10 +1353,14 @@ mod tests {
         // A short horizon: F changes as the body turns (0.3 rad/s here).
         let dt = 1e-4;
         let steps = 10;
-        let scales = [
-            1000.0, 1000.0, 1000.0, 0.5, 0.5, 0.5, 2e-3, 2e-3, 2e-3, 1e-4, 1e-4, 1e-4, 0.05, 0.05,
-            0.05, 2e-3, 2e-3, 2e-3, 2e-3, 2e-3, 2e-3,
-        ];
+        let scales = fd_scales::<N>(
+            &[
+                1000.0, 1000.0, 1000.0, 0.5, 0.5, 0.5, 2e-3, 2e-3, 2e-3, 1e-4, 1e-4, 1e-4, 0.05,
+                0.05, 0.05,
+            ],
+            2e-3,
+            [0.01, 0.1],
+        );
         let mut fd = SMatrix::<f64, N, N>::zeros();
         for j in 0..N {
             let mut cols = [SVector::<f64, N>::zeros(); 2];
@@ -1266,21 +1454,44 @@ mod tests {
         check_f::<21>();
     }
 
+    #[test]
+    fn error_dynamics_match_finite_differences_with_the_calibration_states() {
+        check_f::<19>();
+        check_f::<25>();
+    }
+
     fn check_h<const N: usize>() {
         let f0 = filter::<N>();
         let lever = Vector3::new(0.8, -0.3, -1.2);
         let raw_w = Vector3::new(0.2, -0.4, 0.6);
         let origin = f0.nav.pos;
-        let scales = [
-            1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 0.01, 0.01, 0.01,
-            1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3,
-        ];
-        // Antenna position in NED metres from a fixed origin, and antenna velocity, of a state.
+        let scales = fd_scales::<N>(
+            &[
+                1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 0.01, 0.01, 0.01,
+            ],
+            1e-3,
+            [1e-3, 1e-2],
+        );
+        let mut f0 = f0;
+        // A turning, accelerating body, so that every column of the time offset's Jacobian is seen.
+        f0.acc_n = Vector3::new(1.5, -2.0, 0.3);
+        // What a GNSS receiver reports for a state, by the measurement model written out here rather
+        // than through the filter's own functions: the antenna (configured lever arm plus the state's
+        // correction) in NED metres from a fixed origin, `gnss_dt_s` earlier; and its velocity.
         let meas = |e: &Eskf<N>| {
-            let l_n = e.nav.q_nb * lever;
-            let p = e.nav.pos.ned_from(&origin) + l_n;
+            let (dt, dl) = if idx::has_cal(N) {
+                (e.err.gnss_dt_s, e.err.dlever_b)
+            } else {
+                (0.0, Vector3::zeros())
+            };
+            let l_b = lever + dl;
+            let l_n = e.nav.q_nb * l_b;
+            let p = e.nav.pos.ned_from(&origin) + l_n - e.nav.v_n * dt;
             let w = (raw_w - e.err.bg_b).component_div(&e.err.sg_b.add_scalar(1.0));
-            (p, e.antenna_velocity(&lever, &w))
+            let ea = EarthAt::new(&e.nav.pos);
+            let w_in = ea.omega_ie_n + ea.omega_en_n(&e.nav.v_n);
+            let v = e.nav.v_n + e.nav.q_nb * w.cross(&l_b) - w_in.cross(&l_n) - e.acc_n * dt;
+            (p, v)
         };
         let w0 = (raw_w - f0.err.bg_b).component_div(&f0.err.sg_b.add_scalar(1.0));
         let hp = f0.position_jacobian(&lever);
@@ -1310,16 +1521,19 @@ mod tests {
                 );
             }
         }
-        // And the innovation of a measurement at the predicted antenna is zero.
-        let l_n = f0.nav.q_nb * lever;
-        let ant = f0.nav.pos.offset_ned(&l_n);
+        // And the innovation of a measurement at the predicted antenna is zero, the velocity's too.
+        let (p0, v0) = meas(&f0);
+        let ant = origin.offset_ned(&p0);
         assert!(f0.position_innovation(&ant, &lever).norm() < 1e-3);
+        assert!((f0.antenna_velocity(&lever, &w0) - v0).norm() < 1e-9);
     }
 
     #[test]
     fn measurement_jacobians_match_finite_differences() {
         check_h::<15>();
         check_h::<21>();
+        check_h::<19>();
+        check_h::<25>();
     }
 
     #[test]

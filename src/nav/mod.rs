@@ -14,6 +14,6 @@ pub mod smoother;
 pub mod stats;
 pub mod timing;
 
-pub use engine::{Engine, EngineConfig, Mode, Solution};
+pub use engine::{CalibEstimate, CalibStates, Engine, EngineConfig, Mode, Solution};
 pub use gnss::GnssFix;
 pub use mech::{ImuIncrement, NavState};

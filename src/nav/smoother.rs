@@ -22,7 +22,7 @@
 //! j's updates; between epochs it is interpolated linearly (a solution between two epochs is that
 //! nominal mechanized forward; the error of a mechanization drifts smoothly over one segment).
 
-use super::eskf::SensorErrors;
+use super::eskf::{SensorErrors, idx};
 use super::mech::NavState;
 use super::rotation::rotvec_from_quat;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
@@ -92,10 +92,16 @@ fn boxminus<const N: usize>(a: &Nominal, b: &Nominal) -> SVector<f64, N> {
         d[6 + i] = phi[i];
         d[9 + i] = dbg[i];
         d[12 + i] = dba[i];
-        if N >= 21 {
+        if idx::has_scale(N) {
             d[15 + i] = a.err.sg_b[i] - b.err.sg_b[i];
             d[18 + i] = a.err.sa_b[i] - b.err.sa_b[i];
         }
+        if idx::has_cal(N) {
+            d[idx::cal(N) + 1 + i] = a.err.dlever_b[i] - b.err.dlever_b[i];
+        }
+    }
+    if idx::has_cal(N) {
+        d[idx::cal(N)] = a.err.gnss_dt_s - b.err.gnss_dt_s;
     }
     d
 }

@@ -629,8 +629,23 @@ pub fn write_truth_row<W: Write>(
 
 pub const SOLUTION_HEADER: &str = "t_s,lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,std_n_m,std_e_m,std_d_m,std_vn_mps,std_ve_mps,std_vd_mps,std_roll_deg,std_pitch_deg,std_yaw_deg,mode,gyro_bias_x_dph,gyro_bias_y_dph,gyro_bias_z_dph,acc_bias_x_mg,acc_bias_y_mg,acc_bias_z_mg";
 
-/// Writes one solution row (fixed decimals per column, see `super::fastfmt`).
-pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution) -> std::io::Result<()> {
+/// Columns appended when the filter estimates its calibration states (`filter.time_offset_state`,
+/// `filter.lever_arm_state`): the time offset and the total lever arm with their 1-σ; empty until
+/// the filter runs.
+pub const SOLUTION_CALIB_COLUMNS: &str = "time_offset_s,std_time_offset_s,lever_x_m,lever_y_m,lever_z_m,std_lever_x_m,std_lever_y_m,std_lever_z_m";
+
+/// The solution CSV's header, with the calibration columns or not.
+pub fn solution_header(calib: bool) -> String {
+    if calib {
+        format!("{SOLUTION_HEADER},{SOLUTION_CALIB_COLUMNS}")
+    } else {
+        SOLUTION_HEADER.to_string()
+    }
+}
+
+/// Writes one solution row (fixed decimals per column, see `super::fastfmt`), with the columns of
+/// [`solution_header`]`(calib)`.
+pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution, calib: bool) -> std::io::Result<()> {
     use super::fastfmt::push_fixed;
     let (r, p, y) = s.euler();
     let dph = 180.0 / std::f64::consts::PI * 3600.0;
@@ -676,6 +691,28 @@ pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution) -> std::io::Result<
     for (v, d) in tail {
         b.push(b',');
         push_fixed(&mut b, v, d);
+    }
+    if calib {
+        match &s.calib {
+            Some(c) => {
+                let l = &c.lever_arm_b;
+                let sl = &c.std_lever_arm_m;
+                for (v, d) in [
+                    (c.time_offset_s, 5),
+                    (c.std_time_offset_s, 5),
+                    (l.x, 4),
+                    (l.y, 4),
+                    (l.z, 4),
+                    (sl.x, 4),
+                    (sl.y, 4),
+                    (sl.z, 4),
+                ] {
+                    b.push(b',');
+                    push_fixed(&mut b, v, d);
+                }
+            }
+            None => b.extend_from_slice(b",,,,,,,,"),
+        }
     }
     b.push(b'\n');
     w.write_all(&b)

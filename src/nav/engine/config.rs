@@ -119,6 +119,53 @@ pub struct ZuptConfig {
     pub period_s: f64,
 }
 
+/// Optional filter states that estimate the installation in flight (both off by default).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibStates {
+    /// Estimate the GNSS–IMU time offset left after the configured and estimated latency.
+    pub time_offset: bool,
+    /// Estimate a correction to the configured antenna lever arm.
+    pub lever_arm: bool,
+    /// Initial 1-σ of the time offset [s] and of the lever-arm correction per axis [m].
+    pub time_offset_sigma_s: f64,
+    pub lever_arm_sigma_m: f64,
+    /// Random-walk densities [s/√s], [m/√s].
+    pub time_offset_rw: f64,
+    pub lever_arm_rw: f64,
+}
+
+impl CalibStates {
+    pub fn any(&self) -> bool {
+        self.time_offset || self.lever_arm
+    }
+}
+
+impl Default for CalibStates {
+    fn default() -> Self {
+        CalibStates {
+            time_offset: false,
+            lever_arm: false,
+            // A receiver pipeline or a USB adapter adds up to ~0.2 s; an installer's tape measure
+            // is good to a few decimetres.
+            time_offset_sigma_s: 0.1,
+            lever_arm_sigma_m: 0.3,
+            time_offset_rw: (1e-6f64 / 60.0).sqrt(),
+            lever_arm_rw: (1e-6f64 / 60.0).sqrt(),
+        }
+    }
+}
+
+/// The calibration states' estimate, as published: the total time offset and lever arm in force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibEstimate {
+    /// The state's time offset: a fix applied at t describes t − this [s].
+    pub time_offset_s: f64,
+    pub std_time_offset_s: f64,
+    /// Configured lever arm plus the state's correction, body frame [m].
+    pub lever_arm_b: Vector3<f64>,
+    pub std_lever_arm_m: Vector3<f64>,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EngineConfig {
     pub imu: ImuSpec,
@@ -156,6 +203,8 @@ pub struct EngineConfig {
     pub adapt: AdaptConfig,
     /// Online estimation of the IMU latency and the GNSS velocity's time of validity.
     pub timing: TimingConfig,
+    /// Time-offset and lever-arm states.
+    pub calib: CalibStates,
 }
 
 impl EngineConfig {
@@ -209,6 +258,7 @@ impl EngineConfig {
             vibration: VibrationConfig::default(),
             adapt: AdaptConfig::default(),
             timing: TimingConfig::default(),
+            calib: CalibStates::default(),
         }
     }
 }
@@ -234,6 +284,8 @@ pub struct Solution {
     pub noise: NoiseScales,
     /// (filter run, IMU step) when the engine records for the smoother (`EngineConfig::smoother`).
     pub filter_step: Option<(u32, u64)>,
+    /// The calibration states, when the filter has them and is running.
+    pub calib: Option<CalibEstimate>,
 }
 
 impl Solution {

@@ -1,15 +1,17 @@
-//! The error-state filter with 15 or 21 states behind one type.
+//! The error-state filter with 15 or 21 states, with or without the calibration block, behind one type.
 
 use super::super::earth::Geodetic;
 use super::super::eskf::{Eskf, ProcessModel, SensorErrors, StateStd, UpdateReport, idx};
 use super::super::mech::{ImuIncrement, NavState};
 use nalgebra::Vector3;
 
-/// The filter with either 15 or 21 states.
+/// The filter with 15 or 21 states, and either with the calibration block (19, 25).
 #[derive(Debug, Clone)]
 pub enum Filter {
     S15(Box<Eskf<{ idx::N15 }>>),
     S21(Box<Eskf<{ idx::N21 }>>),
+    S19(Box<Eskf<{ idx::N19 }>>),
+    S25(Box<Eskf<{ idx::N25 }>>),
 }
 
 /// Calls the same method on whichever filter size is in use.
@@ -18,6 +20,8 @@ macro_rules! with_filter {
         match $f {
             Filter::S15($k) => $body,
             Filter::S21($k) => $body,
+            Filter::S19($k) => $body,
+            Filter::S25($k) => $body,
         }
     };
 }
@@ -56,6 +60,13 @@ impl Filter {
     }
     pub fn update_zero_velocity(&mut self, std: f64) -> UpdateReport {
         with_filter!(self, f => f.update_zero_velocity(std))
+    }
+    pub fn set_calibration_sigma(&mut self, time_offset_s: f64, lever_m: f64) {
+        with_filter!(self, f => f.set_calibration_sigma(time_offset_s, lever_m))
+    }
+    /// 1-σ of the calibration states (time offset [s], lever-arm correction [m]), if present.
+    pub fn calibration_std(&self) -> Option<(f64, Vector3<f64>)> {
+        with_filter!(self, f => f.calibration_std())
     }
     pub fn set_gate_probability(&mut self, p: f64) {
         with_filter!(self, f => f.set_gate_probability(p))

@@ -131,7 +131,7 @@ impl Engine {
             monitor: None,
             vib: VibrationMeter::new(cfg.vibration),
             adapter: Adapter::new(cfg.adapt),
-            base_model: ProcessModel::from_spec(&cfg.imu),
+            base_model: base_model(&cfg),
             degraded_until_fix: false,
             init_t0: None,
             restart_in_motion: false,
@@ -208,23 +208,85 @@ impl Engine {
         sigma: &InitialSigma,
         model: ProcessModel,
     ) -> Filter {
-        if self.cfg.scale_factor_states {
-            Filter::S21(Box::new(Eskf::new(
-                nav,
-                err,
-                sigma,
-                model,
-                self.cfg.cov_interval_s,
-            )))
-        } else {
-            Filter::S15(Box::new(Eskf::new(
-                nav,
-                err,
-                sigma,
-                model,
-                self.cfg.cov_interval_s,
-            )))
+        let dt = self.cfg.cov_interval_s;
+        let mut f = match (self.cfg.scale_factor_states, self.cfg.calib.any()) {
+            (false, false) => Filter::S15(Box::new(Eskf::new(nav, err, sigma, model, dt))),
+            (true, false) => Filter::S21(Box::new(Eskf::new(nav, err, sigma, model, dt))),
+            (false, true) => Filter::S19(Box::new(Eskf::new(nav, err, sigma, model, dt))),
+            (true, true) => Filter::S25(Box::new(Eskf::new(nav, err, sigma, model, dt))),
+        };
+        self.init_calibration(&mut f);
+        f
+    }
+
+    /// The calibration block's initial σ (a switched-off half is held at 0 by a zero σ and noise).
+    fn init_calibration(&self, f: &mut Filter) {
+        let c = &self.cfg.calib;
+        f.set_calibration_sigma(
+            if c.time_offset {
+                c.time_offset_sigma_s
+            } else {
+                0.0
+            },
+            if c.lever_arm {
+                c.lever_arm_sigma_m
+            } else {
+                0.0
+            },
+        );
+    }
+
+    /// A filter of the configured size from a 15-state covariance (the rest from the spec).
+    fn filter_from_p15(
+        &self,
+        nav: NavState,
+        err: SensorErrors,
+        p15: &SMatrix<f64, 15, 15>,
+        model: ProcessModel,
+    ) -> Filter {
+        fn embed<const N: usize>(
+            p15: &SMatrix<f64, 15, 15>,
+            spec: &super::imu_spec::ImuSpec,
+        ) -> SMatrix<f64, N, N> {
+            let mut p = SMatrix::<f64, N, N>::zeros();
+            p.fixed_view_mut::<15, 15>(0, 0).copy_from(p15);
+            if idx::has_scale(N) {
+                for i in 0..3 {
+                    p[(idx::SG + i, idx::SG + i)] = spec.gyro_scale_sigma.powi(2);
+                    p[(idx::SA + i, idx::SA + i)] = spec.accel_scale_sigma.powi(2);
+                }
+            }
+            p
         }
+        let (dt, spec) = (self.cfg.cov_interval_s, &self.cfg.imu);
+        let mut f = match (self.cfg.scale_factor_states, self.cfg.calib.any()) {
+            (false, false) => {
+                Filter::S15(Box::new(Eskf::with_covariance(nav, err, *p15, model, dt)))
+            }
+            (true, false) => Filter::S21(Box::new(Eskf::with_covariance(
+                nav,
+                err,
+                embed(p15, spec),
+                model,
+                dt,
+            ))),
+            (false, true) => Filter::S19(Box::new(Eskf::with_covariance(
+                nav,
+                err,
+                embed(p15, spec),
+                model,
+                dt,
+            ))),
+            (true, true) => Filter::S25(Box::new(Eskf::with_covariance(
+                nav,
+                err,
+                embed(p15, spec),
+                model,
+                dt,
+            ))),
+        };
+        self.init_calibration(&mut f);
+        f
     }
 
     /// Advances over one IMU increment; returns the solution at its end time once navigating.
@@ -595,30 +657,7 @@ impl Engine {
         let mut f = match h {
             Handover::Sigma { nav, err, sigma } => self.make_filter(nav, err, &sigma),
             Handover::Covariance(start) => {
-                let spec = &self.cfg.imu;
-                if self.cfg.scale_factor_states {
-                    let mut p = SMatrix::<f64, { idx::N21 }, { idx::N21 }>::zeros();
-                    p.fixed_view_mut::<15, 15>(0, 0).copy_from(&start.p15);
-                    for i in 0..3 {
-                        p[(idx::SG + i, idx::SG + i)] = spec.gyro_scale_sigma.powi(2);
-                        p[(idx::SA + i, idx::SA + i)] = spec.accel_scale_sigma.powi(2);
-                    }
-                    Filter::S21(Box::new(Eskf::with_covariance(
-                        start.nav,
-                        start.err,
-                        p,
-                        model,
-                        self.cfg.cov_interval_s,
-                    )))
-                } else {
-                    Filter::S15(Box::new(Eskf::with_covariance(
-                        start.nav,
-                        start.err,
-                        start.p15,
-                        model,
-                        self.cfg.cov_interval_s,
-                    )))
-                }
+                self.filter_from_p15(start.nav, start.err, &start.p15, model)
             }
         };
         f.set_gate_probability(self.cfg.gate_prob);
@@ -661,6 +700,7 @@ impl Engine {
                 gsf: a.gsf_yaw(),
                 noise: self.adapter.scales(),
                 filter_step: None,
+                calib: None,
             });
         }
         let Phase::Running(f) = &self.phase else {
@@ -708,6 +748,12 @@ impl Engine {
             gsf: self.monitor.as_ref().map(|m| m.gsf_yaw()),
             noise: self.adapter.scales(),
             filter_step: f.smoother_step().map(|k| (self.smoothed.len() as u32, k)),
+            calib: f.calibration_std().map(|(s_dt, s_l)| CalibEstimate {
+                time_offset_s: f.sensor().gnss_dt_s,
+                std_time_offset_s: s_dt,
+                lever_arm_b: self.cfg.gnss.lever_arm_b + f.sensor().dlever_b,
+                std_lever_arm_m: s_l,
+            }),
         })
     }
 
@@ -734,6 +780,23 @@ impl Engine {
     pub fn earth(&self) -> Option<EarthAt> {
         self.filter().map(|f| EarthAt::new(&f.nav().pos))
     }
+}
+
+/// The spec's process model, with the calibration states' random walks (0 where switched off).
+fn base_model(cfg: &EngineConfig) -> ProcessModel {
+    let mut m = ProcessModel::from_spec(&cfg.imu);
+    let c = &cfg.calib;
+    m.q_time_offset = if c.time_offset {
+        c.time_offset_rw.powi(2)
+    } else {
+        0.0
+    };
+    m.q_lever = if c.lever_arm {
+        c.lever_arm_rw.powi(2)
+    } else {
+        0.0
+    };
+    m
 }
 
 /// The spec's process model floored by the measured vibration.
