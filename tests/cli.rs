@@ -567,3 +567,65 @@ fn the_calibration_states_add_their_columns_to_the_solution_and_the_summary() {
         navfuse::sensors::logs::SOLUTION_HEADER
     );
 }
+
+#[test]
+fn calibrate_finds_a_mismeasured_lever_arm_with_the_filter_s_states() {
+    // GIVEN the lawnmower survey (banked turns) with the antenna 1.5 m ahead, 0.5 m left and 2 m
+    // above the IMU, and a base config with the forward offset right (a tape along the boom) but
+    // the antenna on the IMU's centre line and height,
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut sc: toml::Table = std::fs::read_to_string(root.join("config/scenarios/lawnmower.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let lever = [1.5, -0.5, -2.0];
+    let mut g = toml::Table::new();
+    g.insert("lever_arm_b_m".into(), lever.to_vec().into());
+    sc.insert("gnss".into(), g.into());
+    std::fs::write(d.join("scenario.toml"), sc.to_string()).unwrap();
+    sim(d, &p(d, "scenario.toml"), "1");
+    let mut base: toml::Table = std::fs::read_to_string(d.join("config.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    base["gnss"]
+        .as_table_mut()
+        .unwrap()
+        .insert("lever_arm_b_m".into(), vec![1.5, 0.0, 0.0].into());
+    std::fs::write(d.join("base.toml"), base.to_string()).unwrap();
+    // WHEN calibrate runs from it (no truth),
+    let o = navfuse(&[
+        "calibrate",
+        "--imu",
+        &p(d, "imu.csv"),
+        "--gnss",
+        &p(d, "gnss.csv"),
+        "--config",
+        &p(d, "base.toml"),
+        "--out",
+        &p(d, "cal.toml"),
+        "--lever-arm-sigma",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    println!("{}", String::from_utf8_lossy(&o.stdout));
+    // THEN the lateral and vertical lever arm written are the true ones to a few centimetres
+    // (measured: 1.6 and 4.3 cm, σ 2.1 and 2.7 cm); the forward one, which at constant speed is a time
+    // offset (l_x / v), is left as the base had it (its σ stays 0.2 m).
+    let cal: toml::Table = std::fs::read_to_string(d.join("cal.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let got: Vec<f64> = cal["gnss"]["lever_arm_b_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_float().unwrap())
+        .collect();
+    println!("written lever arm {got:?}, true {lever:?}");
+    assert_eq!(got[0], 1.5);
+    assert!((got[1] - lever[1]).abs() < 0.03, "{got:?}");
+    assert!((got[2] - lever[2]).abs() < 0.06, "{got:?}");
+}

@@ -458,9 +458,19 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     // The latency was timed: the filter refines it as a state from a σ of 0.02 s.
     assert_eq!(t["filter"]["time_offset_state"].as_bool(), Some(true));
     assert_eq!(t["filter"]["time_offset_sigma_s"].as_float(), Some(0.02));
-    // Measured: largest error inside the 8 windows mean 7.60 m, max 20.90 m (7.43 / 20.76 m with the
-    // state off; hand-made config 7.55 / 20.02 m, installer only 8.88 / 20.49 m); yaw − course median
-    // 0.41°, p95 1.12°; 0 resets.
+    // The refinement pass wrote the lever arm the filter's states saw (measured [+0.029, −0.008,
+    // +0.023] m, σ 1.1 / 2.1 / 1.2 cm, where the installer wrote [0, −0.05, 0]).
+    let lever: Vec<f64> = t["gnss"]["lever_arm_b_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_float().unwrap())
+        .collect();
+    println!("calibrated lever arm {lever:?}");
+    assert!(lever.iter().all(|v| v.abs() < 0.1), "{lever:?}");
+    // Measured: largest error inside the 8 windows mean 7.47 m, max 20.76 m (with the state and the
+    // installer's lever arm 7.60 / 20.90; hand-made config 7.55 / 20.02 m, installer only 8.88 /
+    // 20.49 m); yaw − course median 0.40°, p95 1.05°; 0 resets.
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,
@@ -471,10 +481,10 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     );
     assert_eq!(r.sum.non_finite_solutions, 0);
     assert_eq!(r.sum.engine.resets, 0);
-    assert!(o.mean_max_inside_m < 7.8, "mean {}", o.mean_max_inside_m);
-    assert!(o.max_max_inside_m < 21.3, "max {}", o.max_max_inside_m);
+    assert!(o.mean_max_inside_m < 7.7, "mean {}", o.mean_max_inside_m);
+    assert!(o.max_max_inside_m < 21.1, "max {}", o.max_max_inside_m);
     assert!(r.course.median_abs_deg < 0.5, "{:?}", r.course);
-    assert!(r.course.p95_abs_deg < 1.3, "{:?}", r.course);
+    assert!(r.course.p95_abs_deg < 1.2, "{:?}", r.course);
 }
 
 #[test]
@@ -502,11 +512,11 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
         r.errors.horizontal_m.max,
         r.sum.engine.resets
     );
-    // Measured: 54 epochs with σ_yaw < 2° and more than 5° off (largest 5.35°), against 76 with the
-    // default config — the goal of 0 is not met. The limit sits at the measured value so that
-    // it cannot get worse unnoticed.
-    assert!(wrong <= 60, "{wrong} epochs confidently wrong");
-    assert!(worst < 5.6, "largest confident error {worst}°");
+    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off (largest confident error 4.38°),
+    // against 76 with the default config and 54 with the calibrated noise before the refinement pass
+    // wrote the lever arm the filter saw ([−0.005, +0.043] m horizontal, σ 2.9 / 2.8 cm).
+    assert_eq!(wrong, 0, "{wrong} epochs confidently wrong");
+    assert!(worst < 4.8, "largest confident error {worst}°");
     assert_eq!(r.sum.engine.resets, 0);
     assert!(r.errors.horizontal_m.max < 0.2);
 }

@@ -22,7 +22,13 @@ pub struct CalibrateArgs {
     pub config: Option<PathBuf>,
     pub out: PathBuf,
     pub report: Option<PathBuf>,
+    /// Initial σ of the lever-arm states in the refinement pass [m].
+    pub lever_arm_sigma_m: f64,
 }
+
+/// A lever-arm axis is written when the refinement pass's σ for it is below this [m]: the filter
+/// saw it (the other axes the motion did not show, e.g. the vertical one in level turns).
+const MAX_LEVER_SIGMA_M: f64 = 0.03;
 
 /// An estimate is written when its σ is below this (the filter's own threshold for using one, s).
 const MAX_TIMING_SIGMA_S: f64 = 0.01;
@@ -406,6 +412,9 @@ pub struct RunStats {
     #[serde(skip)]
     pub nis_ratio: [Vec<f64>; 2],
     pub course: Option<CourseReport>,
+    /// The calibration states at the end of the record, when the config has them.
+    #[serde(skip)]
+    pub calib: Option<navfuse::nav::CalibEstimate>,
 }
 
 impl RunStats {
@@ -444,6 +453,9 @@ pub fn run_stats(cfg: &Config, imu: &Path, gnss: &Path) -> anyhow::Result<RunSta
         &opts,
         |s, reps| {
             course.push(s.t_s, s.euler().2, s.mode);
+            if s.calib.is_some() {
+                st.calib = s.calib;
+            }
             for r in reps {
                 if !matches!(r.kind, MeasKind::GnssPosition | MeasKind::GnssVelocity)
                     || !r.nis.is_finite()
@@ -532,8 +544,12 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
             .map(|p| p.display().to_string())
             .unwrap_or_else(|| "none (navfuse's defaults)".into())
     );
+    let mut w = w;
     let doc = render(&w, &header);
     // What is written must load: a value that does not would only show at the next replay.
+    let cal_cfg = Config::from_toml(&doc).context("the calibrated config does not load (a bug)")?;
+    refine_lever_arm(&mut w, &cal_cfg, &a)?;
+    let doc = render(&w, &header);
     let cal_cfg = Config::from_toml(&doc).context("the calibrated config does not load (a bug)")?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
@@ -548,6 +564,54 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
         super::calibrate_report::write(dir, &cal, &before, &after, &doc, &header)?;
         println!("wrote {}/index.html", dir.display());
     }
+    Ok(())
+}
+
+/// The refinement pass: the filter runs over the record with the calibrated timing and noise and its
+/// lever-arm (and time-offset) states on, from the base's lever arm with σ `--lever-arm-sigma`; each
+/// axis whose σ ends below [`MAX_LEVER_SIGMA_M`] is written with the estimate, the others keep the
+/// base's value (the motion did not show them).
+fn refine_lever_arm(w: &mut Written, cal_cfg: &Config, a: &CalibrateArgs) -> anyhow::Result<()> {
+    if !(a.lever_arm_sigma_m.is_finite() && a.lever_arm_sigma_m > 0.0) {
+        anyhow::bail!("--lever-arm-sigma must be > 0 m");
+    }
+    let mut cfg = cal_cfg.clone();
+    cfg.filter.lever_arm_state = true;
+    cfg.filter.lever_arm_sigma_m = a.lever_arm_sigma_m;
+    cfg.filter.time_offset_state = true;
+    // Wide: at constant speed a forward lever-arm error is a time offset (l_x / v), which the
+    // correlation above read as latency; the filter re-splits them where the speed changes.
+    cfg.filter.time_offset_sigma_s = 0.1;
+    let st = run_stats(&cfg, &a.imu, &a.gnss)?;
+    let Some(c) = st.calib else {
+        eprintln!("calibrate: the refinement pass never navigated; the base's lever arm is kept");
+        return Ok(());
+    };
+    let base = cal_cfg.gnss.lever_arm_b_m;
+    let mut lever = base;
+    let mut why = vec![format!(
+        "the filter's lever-arm states over the whole record (refinement pass from the base's {base:?} with σ {} m; the time offset ended at {:+.4} ± {:.4} s):",
+        a.lever_arm_sigma_m, c.time_offset_s, c.std_time_offset_s
+    )];
+    for (i, axis) in ["x (forward)", "y (right)", "z (down)"].iter().enumerate() {
+        let (v, s) = (c.lever_arm_b[i], c.std_lever_arm_m[i]);
+        if s < MAX_LEVER_SIGMA_M {
+            lever[i] = (v * 1e3).round() / 1e3;
+            why.push(format!("  {axis}: {v:+.3} ± {s:.3} m, written"));
+        } else {
+            why.push(format!(
+                "  {axis}: {v:+.3} ± {s:.3} m — not shown by the motion (σ ≥ {MAX_LEVER_SIGMA_M} m): the base's {:+.3} m is kept",
+                base[i]
+            ));
+        }
+    }
+    println!("lever arm: {}", why.join("\n"));
+    w.set(
+        "gnss",
+        "lever_arm_b_m",
+        toml::Value::Array(lever.iter().map(|v| toml::Value::Float(*v)).collect()),
+        &why,
+    );
     Ok(())
 }
 

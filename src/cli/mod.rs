@@ -178,6 +178,10 @@ pub enum Cmd {
         /// Write an HTML report (plots, innovation statistics before and after) in this directory.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// How far the base's lever arm may be off, per axis [m]: the initial σ of the filter's
+        /// lever-arm states in the refinement pass.
+        #[arg(long, default_value_t = 1.0)]
+        lever_arm_sigma: f64,
     },
     /// Post-process a flight: the forward filter, then a Rauch–Tung–Striebel backward pass; writes
     /// forward.csv, smoothed.csv, trajectory.sbet and trajectory.smrmsg into --out.
@@ -520,12 +524,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             out,
             report,
+            lever_arm_sigma,
         } => calibrate_cmd::run(calibrate_cmd::CalibrateArgs {
             imu,
             gnss,
             config,
             out,
             report,
+            lever_arm_sigma_m: lever_arm_sigma,
         }),
         Cmd::Imu {
             cmd: ImuCmd::Allan { imu, from, to, out },
