@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use navfuse::config::Config;
 use navfuse::eval::compare::{Comparer, Estimate, epoch_error};
 use navfuse::eval::outage::OutageScorer;
-use navfuse::nav::eskf::euler_std_from_phi_cov;
+use navfuse::nav::eskf::{UpdateReport, euler_std_from_phi_cov};
 use navfuse::nav::smoother::{SmoothedRun, apply, correction_at};
 use navfuse::nav::{Engine, Solution};
 use navfuse::replay::{self, OutagePlan};
@@ -137,31 +137,36 @@ enum Source {
     },
 }
 
-/// One forward pass with the smoother's record: the solutions, the backward passes, the duration
-/// [s] and the IMU samples used.
-type PassOut = (Vec<Solution>, Vec<SmoothedRun>, f64, u64);
+/// One forward pass with the smoother's record: the backward passes, the duration [s], the IMU
+/// samples used and the solutions produced. Each solution goes to `on` (with its update reports) as
+/// it comes and is not kept: what stays in memory is the smoother's record, per covariance epoch.
+type PassOut = (Vec<SmoothedRun>, f64, u64, u64);
 
-fn pass(
+fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
     src: &Source,
     ecfg: navfuse::nav::EngineConfig,
-    mut scorer: Option<&mut OutageScorer>,
+    mut on: F,
 ) -> anyhow::Result<PassOut> {
-    match src {
+    let mut n_sol = 0u64;
+    let mut err: Option<anyhow::Error> = None;
+    let mut each = |s: &Solution, reps: &[UpdateReport]| {
+        n_sol += 1;
+        if err.is_none() {
+            if let Err(e) = on(s, reps) {
+                err = Some(e);
+            }
+        }
+    };
+    let out = match src {
         Source::Csv { imu, gnss, opts } => {
             let imu_r = ImuLogReader::new(open(imu)?)
                 .with_context(|| format!("reading {}", imu.display()))?;
             let gnss_r = GnssLogReader::new(open(gnss)?)
                 .with_context(|| format!("reading {}", gnss.display()))?;
             let mut engine = Engine::new(ecfg);
-            let mut forward: Vec<Solution> = Vec::new();
-            let sum = replay::run(&mut engine, imu_r, gnss_r, opts, |s, reps| {
-                if let Some(o) = scorer.as_mut() {
-                    o.push(&Estimate::from(s), reps);
-                }
-                forward.push(*s);
-            })?;
+            let sum = replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?;
             let runs = engine.finish_smoother();
-            Ok((forward, runs, sum.duration_s(), sum.engine.imu_samples))
+            (runs, sum.duration_s(), sum.engine.imu_samples)
         }
         Source::Recording { fuser, records } => {
             let mut f = fuser.as_ref().clone();
@@ -169,21 +174,26 @@ fn pass(
             let mut fu = navfuse::fuse::fuser::Fuser::new(f);
             fu.keep_solutions();
             let mut out = Vec::new();
+            let (mut first, mut last) = (None, 0.0);
             for r in records.iter().cloned() {
                 let m = navfuse::io::node::NodeMsg::from_record(r);
                 fu.push(m.as_input(), &mut out);
                 out.clear();
+                for s in fu.take_solutions() {
+                    first.get_or_insert(s.t_s);
+                    last = s.t_s;
+                    each(&s, &[]);
+                }
             }
-            let forward = fu.take_solutions();
             let runs = fu.engine_mut().finish_smoother();
-            let dur = match (forward.first(), forward.last()) {
-                (Some(a), Some(b)) => b.t_s - a.t_s,
-                _ => 0.0,
-            };
             let n = fu.engine().stats().imu_samples;
-            Ok((forward, runs, dur, n))
+            (runs, first.map(|f| last - f).unwrap_or(0.0), n)
         }
+    };
+    if let Some(e) = err {
+        return Err(e);
     }
+    Ok((out.0, out.1, out.2, n_sol))
 }
 
 pub fn run(a: PostArgs) -> anyhow::Result<()> {
@@ -269,37 +279,6 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     if cfg.imu.is_none() {
         eprintln!("{}", navfuse::nav::imu_spec::DEFAULT_SPEC_NOTE);
     }
-    let t0 = Instant::now();
-    let (forward, runs, duration_s, imu_samples) = pass(&src, ecfg, fwd_out.as_mut())?;
-    // With the heading unknown at the start, the first pass smooths only from the alignment's end.
-    // The heading there is then known to the smoothed σ: carried back to the start through the
-    // bias-corrected gyro, it lets a second pass start the filter at once with it, and that pass's
-    // smoothing covers the whole flight.
-    let mut second = None;
-    if let navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Unknown(_)) =
-        ecfg.init.method
-    {
-        if let Some((yaw_rad, sigma_rad)) = start_heading(&forward, &runs) {
-            let mut e2 = ecfg;
-            e2.init.method =
-                navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Given {
-                    yaw_rad,
-                    sigma_rad,
-                });
-            let (f2, r2, _, _) = pass(&src, e2, None)?;
-            println!(
-                "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
-                yaw_rad.to_degrees(),
-                sigma_rad.to_degrees()
-            );
-            second = Some((f2, r2));
-        }
-    }
-    let t_all = t0.elapsed().as_secs_f64();
-    let (final_fwd, final_runs) = match &second {
-        Some((f, r)) => (f, r),
-        None => (&forward, &runs),
-    };
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut wf = create(&a.out.join("forward.csv"))?;
@@ -328,26 +307,65 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         let e = epoch_error(&Estimate::from(s), &tr).pos_ned_m?;
         Some((e, tr.pos?))
     };
+    let t0 = Instant::now();
+    // Pass 1: the forward solution is written and scored as it comes; only the alignment's solutions
+    // (up to the first the smoother covers) are kept, for the heading carried back.
+    let mut prefix: Vec<Solution> = Vec::new();
     let mut dec = Decimator {
         period,
         next: f64::NEG_INFINITY,
     };
-    for f in &forward {
+    let (runs, duration_s, imu_samples, _) = pass(&src, ecfg, |f, reps| {
+        if prefix.last().is_none_or(|p| p.filter_step.is_none()) {
+            prefix.push(*f);
+        }
         if dec.due(f.t_s) {
             write_solution_row(&mut wf, f, calib_cols)?;
         }
         if let Some(c) = cmp_f.as_mut() {
             c.push(&Estimate::from(f));
         }
+        if let Some(o) = fwd_out.as_mut() {
+            o.push(&Estimate::from(f), reps);
+        }
         trace.push_forward(f, err_ned(f).map(|x| x.0.x.hypot(x.0.y)));
+        Ok(())
+    })?;
+    // With the heading unknown at the start, the first pass smooths only from the alignment's end.
+    // The heading there is then known to the smoothed σ: carried back to the start through the
+    // bias-corrected gyro, it lets a second pass start the filter at once with it, and that pass's
+    // smoothing covers the whole flight.
+    let (mut final_cfg, mut final_runs) = (ecfg, runs);
+    if let navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Unknown(_)) =
+        ecfg.init.method
+    {
+        if let Some((yaw_rad, sigma_rad)) = start_heading(&prefix, &final_runs) {
+            let mut e2 = ecfg;
+            e2.init.method =
+                navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Given {
+                    yaw_rad,
+                    sigma_rad,
+                });
+            let (r2, _, _, _) = pass(&src, e2, |_, _| Ok(()))?;
+            println!(
+                "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
+                yaw_rad.to_degrees(),
+                sigma_rad.to_degrees()
+            );
+            (final_cfg, final_runs) = (e2, r2);
+        }
     }
+    drop(prefix);
+    // The output pass: the final pass once more (deterministic: the same solutions at the same
+    // filter steps), each solution smoothed as it comes — so that no pass keeps the flight's
+    // solutions in memory.
     let mut prev_sm: Option<Solution> = None;
     let mut dec = Decimator {
         period,
         next: f64::NEG_INFINITY,
     };
-    for f in final_fwd {
-        let s = smoothed(f, final_runs);
+    let (again, _, _, n_smoothed) = pass(&src, final_cfg, |f, _| {
+        let s = smoothed(f, &final_runs);
         if dec.due(s.t_s) {
             write_solution_row(&mut ws, &s, calib_cols)?;
             sbet::write_record(
@@ -376,7 +394,15 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             }
         }
         prev_sm = Some(s);
+        Ok(())
+    })?;
+    let epochs = |r: &[SmoothedRun]| r.iter().map(|x| x.epochs.len()).collect::<Vec<_>>();
+    if epochs(&again) != epochs(&final_runs) {
+        anyhow::bail!(
+            "the output pass did not repeat the smoothed pass (a bug: the engine is not deterministic)"
+        );
     }
+    let t_all = t0.elapsed().as_secs_f64();
     for w in [&mut wf, &mut ws, &mut wsbet, &mut wsmr] {
         w.flush().context("writing the output")?;
     }
@@ -393,7 +419,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         "post-processed {:.1} s: {} IMU samples, {} smoothed solutions over {} epochs in {} run(s); {:.3} s",
         duration_s,
         imu_samples,
-        final_fwd.len(),
+        n_smoothed,
         final_runs.iter().map(|r| r.epochs.len()).sum::<usize>(),
         final_runs.len(),
         t_all

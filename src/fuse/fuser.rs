@@ -318,8 +318,12 @@ impl Fuser {
         self.solutions = Some(Vec::new());
     }
 
+    /// The solutions kept since the last call (keeping goes on).
     pub fn take_solutions(&mut self) -> Vec<crate::nav::Solution> {
-        self.solutions.take().unwrap_or_default()
+        self.solutions
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     pub fn last_pose(&self) -> Option<&proto::Pose> {
