@@ -1,7 +1,12 @@
 //! navfuse → MAVLink: sends a navfuse solution to a Gimbal Protocol v2 device (and any MAVLink
 //! listener) as a companion computer would, over UDP and/or a serial device, at configurable rates.
-//! Fed by a solution CSV (`--from-solution`, the layout of ../shared/FORMATS.md), at the logged pace
-//! (`--realtime`) or as fast as possible.
+//! Fed live by a node's poses over Zenoh (`--node NAME`, `--connect ENDPOINT` or `--zenoh-config`,
+//! as the gimbal example subscribes), or by a solution CSV (`--from-solution`, the layout of
+//! ../shared/FORMATS.md) at the logged pace (`--realtime`) or as fast as possible.
+//!
+//! Live, the estimated delays of AUTOPILOT_STATE_FOR_GIMBAL_DEVICE are the age of the pose when it is
+//! sent: the bridge host's CLOCK_REALTIME minus the pose's `t_host_unix_ns` (its time of validity on
+//! the node host's clock: exact on the same host, as good as NTP/PTP across hosts); from a file, 0.
 //!
 //! Conversions (MAVLink common message set):
 //! - attitude: navfuse's body FRD → NED rotation as the quaternion (w, x, y, z) — MAVLink's
@@ -51,6 +56,12 @@ enum Mode {
 
 struct Args {
     from_solution: String,
+    /// Live: the node whose poses to follow, and how to reach its Zenoh network.
+    node: Option<String>,
+    connect: Vec<String>,
+    zenoh_config: Option<String>,
+    /// Live: stop after this many poses (0: until Ctrl-C / SIGTERM).
+    count: u64,
     udp: Option<String>,
     serial: Option<String>,
     sysid: u8,
@@ -71,7 +82,8 @@ struct Rates {
     gps: f64,
 }
 
-const USAGE: &str = "usage: navfuse-mavlink --from-solution FILE [--udp HOST:PORT] [--serial DEVICE] \
+const USAGE: &str = "usage: navfuse-mavlink (--from-solution FILE | --node NAME [--connect ENDPOINT]… \
+[--zenoh-config FILE.json5] [--count N]) [--udp HOST:PORT] [--serial DEVICE] \
 [--sysid 1] [--compid 191] [--target-sysid 1] [--target-compid 154] [--heartbeat-hz 1] \
 [--attitude-hz 50] [--gimbal-hz 50] [--position-hz 10] [--gps-hz 5] [--realtime] \
 [--max-heading-sigma-deg 2]";
@@ -79,6 +91,10 @@ const USAGE: &str = "usage: navfuse-mavlink --from-solution FILE [--udp HOST:POR
 fn parse_args() -> Result<Args, String> {
     let mut a = Args {
         from_solution: String::new(),
+        node: None,
+        connect: Vec::new(),
+        zenoh_config: None,
+        count: 0,
         udp: None,
         serial: None,
         sysid: 1,
@@ -113,6 +129,14 @@ fn parse_args() -> Result<Args, String> {
         };
         match k.as_str() {
             "--from-solution" => a.from_solution = val()?,
+            "--node" => a.node = Some(val()?),
+            "--connect" => a.connect.push(val()?),
+            "--zenoh-config" => a.zenoh_config = Some(val()?),
+            "--count" => {
+                a.count = val()?
+                    .parse()
+                    .map_err(|_| format!("--count: not a count\n{USAGE}"))?
+            }
             "--udp" => a.udp = Some(val()?),
             "--serial" => a.serial = Some(val()?),
             "--sysid" => a.sysid = id(val()?)?,
@@ -130,8 +154,19 @@ fn parse_args() -> Result<Args, String> {
             other => return Err(format!("unknown argument {other}\n{USAGE}")),
         }
     }
-    if a.from_solution.is_empty() {
-        return Err(format!("--from-solution is required\n{USAGE}"));
+    match (a.from_solution.is_empty(), a.node.is_some()) {
+        (true, false) => return Err(format!("give --from-solution or --node\n{USAGE}")),
+        (false, true) => {
+            return Err(format!(
+                "--from-solution and --node exclude each other\n{USAGE}"
+            ));
+        }
+        _ => {}
+    }
+    if a.realtime && a.node.is_some() {
+        return Err(format!(
+            "--realtime is for --from-solution (live poses come at their own pace)\n{USAGE}"
+        ));
     }
     if a.udp.is_none() && a.serial.is_none() {
         return Err(format!("give --udp and/or --serial\n{USAGE}"));
@@ -341,73 +376,89 @@ impl Out {
     }
 }
 
-fn run(a: Args) -> Result<(), String> {
-    let (rows, bad) = read_rows(&a.from_solution)?;
-    if rows.is_empty() {
-        return Err(format!("{}: no usable rows", a.from_solution));
-    }
-    let udp = match &a.udp {
-        Some(to) => {
-            let s = UdpSocket::bind("0.0.0.0:0").map_err(|e| format!("UDP socket: {e}"))?;
-            Some((s, to.clone()))
-        }
-        None => None,
-    };
-    let serial = match &a.serial {
-        Some(p) => Some(
-            std::fs::OpenOptions::new()
-                .write(true)
-                .open(p)
-                .map_err(|e| format!("cannot open {p}: {e}"))?,
-        ),
-        None => None,
-    };
-    let mut out = Out {
-        udp,
-        serial,
-        seq: 0,
-        header: MavHeader {
-            system_id: a.sysid,
-            component_id: a.compid,
-            sequence: 0,
-        },
-        buf: Vec::with_capacity(300),
-        sent: 0,
-    };
-    let (mut hb, mut att, mut gim, mut pos, mut gps) = (
-        Every::new(a.rates.heartbeat),
-        Every::new(a.rates.attitude),
-        Every::new(a.rates.gimbal),
-        Every::new(a.rates.position),
-        Every::new(a.rates.gps),
-    );
-    let t0 = rows[0].t_s;
-    let alt0 = rows[0].alt_m;
-    let wall0 = Instant::now();
-    let deg = std::f64::consts::PI / 180.0;
-    let mut prev: Option<(f64, [f64; 4], f64)> = None;
-    for r in &rows {
-        let t = r.t_s - t0;
-        if a.realtime {
-            let due = Duration::from_secs_f64(t.max(0.0));
-            if let Some(w) = due.checked_sub(wall0.elapsed()) {
-                std::thread::sleep(w);
+/// The message schedules and what they carry over from one pose to the next.
+struct Bridge {
+    out: Out,
+    hb: Every,
+    att: Every,
+    gim: Every,
+    pos: Every,
+    gps: Every,
+    /// Time and altitude of the first pose (time_boot and relative_alt are counted from them).
+    t0: Option<f64>,
+    alt0: f64,
+    prev: Option<(f64, [f64; 4], f64)>,
+    max_heading_sigma_deg: f64,
+    target: (u8, u8),
+}
+
+impl Bridge {
+    fn new(a: &Args) -> Result<Bridge, String> {
+        let udp = match &a.udp {
+            Some(to) => {
+                let s = UdpSocket::bind("0.0.0.0:0").map_err(|e| format!("UDP socket: {e}"))?;
+                Some((s, to.clone()))
             }
+            None => None,
+        };
+        let serial = match &a.serial {
+            Some(p) => Some(
+                std::fs::OpenOptions::new()
+                    .write(true)
+                    .open(p)
+                    .map_err(|e| format!("cannot open {p}: {e}"))?,
+            ),
+            None => None,
+        };
+        Ok(Bridge {
+            out: Out {
+                udp,
+                serial,
+                seq: 0,
+                header: MavHeader {
+                    system_id: a.sysid,
+                    component_id: a.compid,
+                    sequence: 0,
+                },
+                buf: Vec::with_capacity(300),
+                sent: 0,
+            },
+            hb: Every::new(a.rates.heartbeat),
+            att: Every::new(a.rates.attitude),
+            gim: Every::new(a.rates.gimbal),
+            pos: Every::new(a.rates.position),
+            gps: Every::new(a.rates.gps),
+            t0: None,
+            alt0: 0.0,
+            prev: None,
+            max_heading_sigma_deg: a.max_heading_sigma_deg,
+            target: (a.target_sysid, a.target_compid),
+        })
+    }
+
+    /// Sends what is due at this pose; `delay_us` is its age (the estimated delay of attitude and
+    /// velocity).
+    fn push(&mut self, r: &Row, delay_us: u32) -> Result<(), String> {
+        let t0 = *self.t0.get_or_insert(r.t_s);
+        if self.prev.is_none() {
+            self.alt0 = r.alt_m;
         }
+        let t = r.t_s - t0;
+        let deg = std::f64::consts::PI / 180.0;
         let q = quat_from_euler(r.rpy_deg[0] * deg, r.rpy_deg[1] * deg, r.rpy_deg[2] * deg);
         let yaw = r.rpy_deg[2] * deg;
-        let (w_b, yaw_rate) = match prev {
+        let (w_b, yaw_rate) = match self.prev {
             Some((tp, qp, yp)) if r.t_s > tp => (
                 body_rate(&qp, &q, r.t_s - tp),
                 wrap_pi(yaw - yp) / (r.t_s - tp),
             ),
             _ => ([0.0; 3], 0.0),
         };
-        prev = Some((r.t_s, q, yaw));
+        self.prev = Some((r.t_s, q, yaw));
         let time_boot_ms = (t * 1e3).round() as u32;
         let qf = q.map(|x| x as f32);
-        if hb.due(t) {
-            out.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        if self.hb.due(t) {
+            self.out.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 custom_mode: 0,
                 mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
                 autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
@@ -420,62 +471,65 @@ fn run(a: Args) -> Result<(), String> {
                 mavlink_version: 3,
             }))?;
         }
-        if att.due(t) {
-            out.send(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms,
-                q1: qf[0],
-                q2: qf[1],
-                q3: qf[2],
-                q4: qf[3],
-                rollspeed: w_b[0] as f32,
-                pitchspeed: w_b[1] as f32,
-                yawspeed: w_b[2] as f32,
-                repr_offset_q: [0.0; 4],
-            }))?;
+        if self.att.due(t) {
+            self.out
+                .send(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms,
+                    q1: qf[0],
+                    q2: qf[1],
+                    q3: qf[2],
+                    q4: qf[3],
+                    rollspeed: w_b[0] as f32,
+                    pitchspeed: w_b[1] as f32,
+                    yawspeed: w_b[2] as f32,
+                    repr_offset_q: [0.0; 4],
+                }))?;
         }
         let speed = r.v_ned[0].hypot(r.v_ned[1]);
-        if gim.due(t) {
-            out.send(&MavMessage::AUTOPILOT_STATE_FOR_GIMBAL_DEVICE(
-                AUTOPILOT_STATE_FOR_GIMBAL_DEVICE_DATA {
-                    time_boot_us: (t * 1e6).round() as u64,
-                    q: qf,
-                    q_estimated_delay_us: 0,
-                    vx: r.v_ned[0] as f32,
-                    vy: r.v_ned[1] as f32,
-                    vz: r.v_ned[2] as f32,
-                    v_estimated_delay_us: 0,
-                    feed_forward_angular_velocity_z: yaw_rate as f32,
-                    estimator_status: estimator_flags(r, a.max_heading_sigma_deg),
-                    target_system: a.target_sysid,
-                    target_component: a.target_compid,
-                    landed_state: if speed > 2.0 {
-                        MavLandedState::MAV_LANDED_STATE_IN_AIR
-                    } else {
-                        MavLandedState::MAV_LANDED_STATE_UNDEFINED
+        if self.gim.due(t) {
+            self.out
+                .send(&MavMessage::AUTOPILOT_STATE_FOR_GIMBAL_DEVICE(
+                    AUTOPILOT_STATE_FOR_GIMBAL_DEVICE_DATA {
+                        time_boot_us: (t * 1e6).round() as u64,
+                        q: qf,
+                        q_estimated_delay_us: delay_us,
+                        vx: r.v_ned[0] as f32,
+                        vy: r.v_ned[1] as f32,
+                        vz: r.v_ned[2] as f32,
+                        v_estimated_delay_us: delay_us,
+                        feed_forward_angular_velocity_z: yaw_rate as f32,
+                        estimator_status: estimator_flags(r, self.max_heading_sigma_deg),
+                        target_system: self.target.0,
+                        target_component: self.target.1,
+                        landed_state: if speed > 2.0 {
+                            MavLandedState::MAV_LANDED_STATE_IN_AIR
+                        } else {
+                            MavLandedState::MAV_LANDED_STATE_UNDEFINED
+                        },
+                        angular_velocity_z: yaw_rate as f32,
                     },
-                    angular_velocity_z: yaw_rate as f32,
-                },
-            ))?;
+                ))?;
         }
         let hdg_cdeg = ((r.rpy_deg[2].rem_euclid(360.0) * 100.0).round() as u32 % 36000) as u16;
         let clamp16 = |x: f64| x.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16;
-        if pos.due(t) {
-            out.send(&MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                time_boot_ms,
-                lat: (r.lat_deg * 1e7).round() as i32,
-                lon: (r.lon_deg * 1e7).round() as i32,
-                alt: (r.alt_m * 1e3).round() as i32,
-                relative_alt: ((r.alt_m - alt0) * 1e3).round() as i32,
-                vx: clamp16(r.v_ned[0] * 100.0),
-                vy: clamp16(r.v_ned[1] * 100.0),
-                vz: clamp16(r.v_ned[2] * 100.0),
-                hdg: hdg_cdeg,
-            }))?;
+        if self.pos.due(t) {
+            self.out
+                .send(&MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    lat: (r.lat_deg * 1e7).round() as i32,
+                    lon: (r.lon_deg * 1e7).round() as i32,
+                    alt: (r.alt_m * 1e3).round() as i32,
+                    relative_alt: ((r.alt_m - self.alt0) * 1e3).round() as i32,
+                    vx: clamp16(r.v_ned[0] * 100.0),
+                    vy: clamp16(r.v_ned[1] * 100.0),
+                    vz: clamp16(r.v_ned[2] * 100.0),
+                    hdg: hdg_cdeg,
+                }))?;
         }
-        if gps.due(t) {
+        if self.gps.due(t) {
             let course = r.v_ned[1].atan2(r.v_ned[0]).to_degrees().rem_euclid(360.0);
             let mm = |x: f64| (x * 1e3).round().clamp(0.0, u32::MAX as f64) as u32;
-            out.send(&MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+            self.out.send(&MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                 time_usec: (t * 1e6).round() as u64,
                 lat: (r.lat_deg * 1e7).round() as i32,
                 lon: (r.lon_deg * 1e7).round() as i32,
@@ -498,14 +552,165 @@ fn run(a: Args) -> Result<(), String> {
                 yaw: 0,
             }))?;
         }
+
+        Ok(())
+    }
+}
+
+fn run(a: Args) -> Result<(), String> {
+    if let Some(node) = a.node.clone() {
+        return run_live(&a, &node);
+    }
+    let (rows, bad) = read_rows(&a.from_solution)?;
+    if rows.is_empty() {
+        return Err(format!("{}: no usable rows", a.from_solution));
+    }
+    let mut bridge = Bridge::new(&a)?;
+    let t0 = rows[0].t_s;
+    let wall0 = Instant::now();
+    for r in &rows {
+        if a.realtime {
+            let due = Duration::from_secs_f64((r.t_s - t0).max(0.0));
+            if let Some(w) = due.checked_sub(wall0.elapsed()) {
+                std::thread::sleep(w);
+            }
+        }
+        bridge.push(r, 0)?;
     }
     eprintln!(
         "navfuse-mavlink: {} rows ({} skipped), {} messages sent",
         rows.len(),
         bad,
-        out.sent
+        bridge.out.sent
     );
     Ok(())
+}
+
+/// A wire pose as a row: the time line is the node host's CLOCK_MONOTONIC (continuous before GPS
+/// time is known and across week rollovers).
+fn row_of_pose(p: &navfuse_proto::Pose) -> Row {
+    use navfuse_proto::Mode as M;
+    let f = |x: [f32; 3]| x.map(f64::from);
+    Row {
+        t_s: p.t_host_ns as f64 * 1e-9,
+        lat_deg: p.lat_deg,
+        lon_deg: p.lon_deg,
+        alt_m: p.alt_m,
+        v_ned: f(p.vel_ned_mps),
+        rpy_deg: f(p.euler_rad).map(f64::to_degrees),
+        std_ned_m: f(p.std_pos_ned_m),
+        std_v_ned: f(p.std_vel_ned_mps),
+        std_yaw_deg: f64::from(p.std_euler_rad[2]).to_degrees(),
+        mode: match p.mode {
+            M::Align => Mode::Align,
+            M::Nav => Mode::Nav,
+            M::Coast => Mode::Coast,
+            M::Degraded => Mode::Degraded,
+        },
+    }
+}
+
+/// Age of a pose stamped `t_host_unix_ns` now, clamped to the field's range [µs].
+fn age_us(t_host_unix_ns: u64) -> u32 {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    (now.saturating_sub(t_host_unix_ns) / 1000).min(u64::from(u32::MAX)) as u32
+}
+
+fn zenoh_config(file: Option<&str>, connect: &[String]) -> Result<zenoh::Config, String> {
+    if let Some(f) = file {
+        return zenoh::Config::from_file(f).map_err(|e| format!("{f}: {e}"));
+    }
+    let mut c = zenoh::Config::default();
+    if !connect.is_empty() {
+        let list = format!(
+            "[{}]",
+            connect
+                .iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+        c.insert_json5("connect/endpoints", &list)
+            .map_err(|e| e.to_string())?;
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(c)
+}
+
+/// Follows `navfuse/<node>/pose` until `--count` poses or Ctrl-C / SIGTERM. A pose that does not
+/// decode is reported (once per kind of error) and skipped; so is one with a non-finite value or not
+/// newer than the last.
+fn run_live(a: &Args, node: &str) -> Result<(), String> {
+    use navfuse_proto::{Pose, Versioned, keys};
+    let cfg = zenoh_config(a.zenoh_config.as_deref(), &a.connect)?;
+    let mut bridge = Bridge::new(a)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(|e| format!("runtime: {e}"))?;
+    let count = a.count;
+    rt.block_on(async move {
+        let session = zenoh::open(cfg).await.map_err(|e| format!("zenoh: {e}"))?;
+        let sub = session
+            .declare_subscriber(keys::pose(node))
+            .await
+            .map_err(|e| format!("zenoh: {e}"))?;
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .map_err(|e| format!("signal: {e}"))?;
+        eprintln!("navfuse-mavlink: following {}", keys::pose(node));
+        let (mut n, mut bad, mut last_t) = (0u64, 0u64, f64::NEG_INFINITY);
+        let mut last_err = String::new();
+        loop {
+            let sample = tokio::select! {
+                s = sub.recv_async() => match s {
+                    Ok(s) => s,
+                    Err(_) => break,
+                },
+                _ = tokio::signal::ctrl_c() => break,
+                _ = term.recv() => break,
+            };
+            let pose = match Pose::decode(&sample.payload().to_bytes()) {
+                Ok(p) => p,
+                Err(e) => {
+                    bad += 1;
+                    let msg = e.to_string();
+                    if msg != last_err {
+                        eprintln!("navfuse-mavlink: {}: {msg} (skipped)", sample.key_expr());
+                        last_err = msg;
+                    }
+                    continue;
+                }
+            };
+            let r = row_of_pose(&pose);
+            // Also refuses a NaN time (t_host_ns is an integer, but a corrupt pose may still
+            // decode).
+            let finite = [r.lat_deg, r.lon_deg, r.alt_m]
+                .iter()
+                .chain(&r.rpy_deg)
+                .chain(&r.v_ned)
+                .all(|x| x.is_finite());
+            if !finite || r.t_s.partial_cmp(&last_t) != Some(std::cmp::Ordering::Greater) {
+                bad += 1;
+                continue;
+            }
+            last_t = r.t_s;
+            bridge.push(&r, age_us(pose.t_host_unix_ns))?;
+            n += 1;
+            if count > 0 && n >= count {
+                break;
+            }
+        }
+        eprintln!(
+            "navfuse-mavlink: {n} poses ({bad} skipped), {} messages sent",
+            bridge.out.sent
+        );
+        Ok::<(), String>(())
+    })
 }
 
 fn main() {
