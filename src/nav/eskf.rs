@@ -333,7 +333,7 @@ pub struct InitialSigma {
     pub att_rad: Vector3<f64>,
     /// Per body axis (levelling can know one axis far better than another).
     pub gyro_bias: Vector3<f64>,
-    pub accel_bias: f64,
+    pub accel_bias: Vector3<f64>,
     pub gyro_scale: f64,
     pub accel_scale: f64,
 }
@@ -359,7 +359,7 @@ impl<const N: usize> Eskf<N> {
             p[(idx::VEL + i, idx::VEL + i)] = sigma.vel_ned_mps[i].powi(2);
             p[(idx::ATT + i, idx::ATT + i)] = sigma.att_rad[i].powi(2);
             p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias[i].powi(2);
-            p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias.powi(2);
+            p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias[i].powi(2);
             if Self::HAS_SCALE {
                 p[(idx::SG + i, idx::SG + i)] = sigma.gyro_scale.powi(2);
                 p[(idx::SA + i, idx::SA + i)] = sigma.accel_scale.powi(2);
@@ -458,7 +458,7 @@ impl<const N: usize> Eskf<N> {
             vel_ned_mps: Vector3::zeros(),
             att_rad: Vector3::zeros(),
             gyro_bias: Vector3::zeros(),
-            accel_bias: 0.0,
+            accel_bias: Vector3::zeros(),
             gyro_scale: 0.0,
             accel_scale: 0.0,
         };
@@ -1283,7 +1283,7 @@ mod tests {
             vel_ned_mps: Vector3::repeat(0.1),
             att_rad: Vector3::repeat(0.01),
             gyro_bias: Vector3::repeat(1e-4),
-            accel_bias: 1e-2,
+            accel_bias: Vector3::repeat(1e-2),
             gyro_scale: 1e-3,
             accel_scale: 1e-3,
         };

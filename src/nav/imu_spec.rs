@@ -102,9 +102,43 @@ pub struct ImuSpec {
     pub initial_position_sigma: Option<f64>,
     /// Position random walk [m/√s] (vendor table), usually zero.
     pub position_rw: f64,
+    /// Per-axis initial σ where the spec gives them (a vendor table with per-axis rows); the scalar
+    /// `initial_sigma` of the bias processes and `initial_attitude_sigma` are then their largest.
+    #[serde(default)]
+    pub initial_axes: Option<InitialAxes>,
+}
+
+/// Initial σ per axis: attitude (roll, pitch, yaw) [rad], gyro bias [rad/s] and accelerometer bias
+/// [m/s²] per body axis (the turn-on constants; the Gauss–Markov part adds to them).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct InitialAxes {
+    pub attitude_rad: [f64; 3],
+    pub gyro_bias: [f64; 3],
+    pub accel_bias: [f64; 3],
 }
 
 impl ImuSpec {
+    /// Turn-on (constant) bias σ per axis: gyro [rad/s], accelerometer [m/s²].
+    pub fn turn_on_axes(&self) -> ([f64; 3], [f64; 3]) {
+        match &self.initial_axes {
+            Some(a) => (a.gyro_bias, a.accel_bias),
+            None => (
+                [self.gyro_bias.initial_sigma; 3],
+                [self.accel_bias.initial_sigma; 3],
+            ),
+        }
+    }
+
+    /// Bias σ at start per axis (turn-on and Gauss–Markov parts): the filter's initial covariance.
+    pub fn initial_bias_sigma_axes(&self) -> ([f64; 3], [f64; 3]) {
+        let (g, a) = self.turn_on_axes();
+        let with = |x: [f64; 3], gm: f64| x.map(|v| (v * v + gm * gm).sqrt());
+        (
+            with(g, self.gyro_bias.gm_sigma),
+            with(a, self.accel_bias.gm_sigma),
+        )
+    }
+
     /// The mid-grade MEMS of the project's acceptance tests: gyro ARW 0.15 °/√h, bias instability
     /// 3 °/h; accel VRW 0.05 m/s/√h, bias σ 0.5 mg.
     pub fn mems_mid_grade() -> ImuSpec {
@@ -201,6 +235,7 @@ impl ImuSpec {
             initial_velocity_sigma: None,
             initial_position_sigma: None,
             position_rw: 0.0,
+            initial_axes: None,
         }
     }
 
@@ -253,12 +288,14 @@ pub enum SpecError {
     BadStep(f64),
 }
 
-/// One row of a vendor's table: initial σ and spectral density.
+/// One row of a vendor's table: initial σ and spectral density, for all axes or per axis `[x, y, z]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct VendorRow {
-    pub initial_std: f64,
-    pub spectral_density: f64,
+    #[serde(default)]
+    pub initial_std: PerAxis,
+    #[serde(default)]
+    pub spectral_density: PerAxis,
 }
 
 /// The vendor's "initial standard deviation + spectral density" table, in the vendor's units.
@@ -392,7 +429,17 @@ pub enum PerAxis {
     Axes([f64; 3]),
 }
 
+impl Default for PerAxis {
+    fn default() -> Self {
+        PerAxis::All(0.0)
+    }
+}
+
 impl PerAxis {
+    /// The largest axis.
+    pub fn max(&self) -> f64 {
+        self.axes().into_iter().fold(0.0, f64::max)
+    }
     pub fn axes(&self) -> [f64; 3] {
         match *self {
             PerAxis::All(v) => [v; 3],
@@ -505,27 +552,36 @@ impl ImuSpecConfig {
         }
         let ppm = |v: Option<f64>| v.unwrap_or(0.0) * 1e-6;
         let mut spec = if let Some(t) = &self.vendor_table {
+            // Each row to its own state block, per axis where the sheet gives axes. The filter's bias
+            // processes carry one random-walk density for the three axes: the largest (conservative).
+            let att = t.misalignment_deg.initial_std.scaled(DEG);
+            let some = |v: f64| (v > 0.0).then_some(v);
             ImuSpec {
-                gyro_arw: [t.misalignment_deg.spectral_density * DEG; 3],
-                accel_vrw: [t.velocity_mps.spectral_density; 3],
+                gyro_arw: t.misalignment_deg.spectral_density.scaled(DEG),
+                accel_vrw: t.velocity_mps.spectral_density.axes(),
                 gyro_bias: ErrorProcess {
-                    initial_sigma: t.gyro_drift_deg_per_s.initial_std * DEG,
+                    initial_sigma: t.gyro_drift_deg_per_s.initial_std.max() * DEG,
                     gm_sigma: 0.0,
                     gm_tau_s: f64::INFINITY,
-                    rw_density: t.gyro_drift_deg_per_s.spectral_density * DEG,
+                    rw_density: t.gyro_drift_deg_per_s.spectral_density.max() * DEG,
                 },
                 accel_bias: ErrorProcess {
-                    initial_sigma: t.accel_bias_mps2.initial_std,
+                    initial_sigma: t.accel_bias_mps2.initial_std.max(),
                     gm_sigma: 0.0,
                     gm_tau_s: f64::INFINITY,
-                    rw_density: t.accel_bias_mps2.spectral_density,
+                    rw_density: t.accel_bias_mps2.spectral_density.max(),
                 },
                 gyro_scale_sigma: 0.0,
                 accel_scale_sigma: 0.0,
-                initial_attitude_sigma: Some(t.misalignment_deg.initial_std * DEG),
-                initial_velocity_sigma: Some(t.velocity_mps.initial_std),
-                initial_position_sigma: Some(t.position_m.initial_std),
-                position_rw: t.position_m.spectral_density,
+                initial_attitude_sigma: some(att[0].max(att[1])),
+                initial_velocity_sigma: some(t.velocity_mps.initial_std.max()),
+                initial_position_sigma: some(t.position_m.initial_std.max()),
+                position_rw: t.position_m.spectral_density.max(),
+                initial_axes: Some(InitialAxes {
+                    attitude_rad: att,
+                    gyro_bias: t.gyro_drift_deg_per_s.initial_std.scaled(DEG),
+                    accel_bias: t.accel_bias_mps2.initial_std.axes(),
+                }),
             }
         } else if let Some(ss) = &self.state_space {
             let (vrw, accel_bias) = ss.accel.to_continuous(ss.dt_s)?;
@@ -541,6 +597,7 @@ impl ImuSpecConfig {
                 initial_velocity_sigma: None,
                 initial_position_sigma: None,
                 position_rw: 0.0,
+                initial_axes: None,
             }
         } else {
             // A sensor whose bias (or white noise) the datasheet form leaves out entirely is not
@@ -599,6 +656,7 @@ impl ImuSpecConfig {
                 initial_velocity_sigma: None,
                 initial_position_sigma: None,
                 position_rw: 0.0,
+                initial_axes: None,
             }
         };
         spec.gyro_scale_sigma = ppm(self.gyro_scale_factor_ppm);
@@ -632,6 +690,55 @@ mod tests {
         // GM driving noise 2σ²/τ.
         let q = s.gyro_bias.filter_q();
         assert!((q - 2.0 * (3.0 * DEG / 3600.0f64).powi(2) / 3600.0).abs() < 1e-25);
+    }
+
+    #[test]
+    fn the_seed_vendor_sheet_lands_per_axis_in_its_own_blocks() {
+        let t: toml::Table =
+            toml::from_str(include_str!("../../config/imu/seed-vendor-sheet.toml")).unwrap();
+        let cfg: ImuSpecConfig = t["imu"].clone().try_into().unwrap();
+        let s = cfg.to_spec().unwrap();
+        let a = s.initial_axes.expect("per-axis initial σ");
+        let close = |x: [f64; 3], y: [f64; 3]| x.iter().zip(y).all(|(a, b)| (a - b).abs() < 1e-18);
+        // Misalignment → attitude (roll, pitch, yaw), not position; its density → the gyro ARW.
+        assert!(close(a.attitude_rad, [0.5 * DEG, 0.5 * DEG, 10.0 * DEG]));
+        assert!((s.initial_attitude_sigma.unwrap() - 0.5 * DEG).abs() < 1e-18);
+        assert!(close(s.gyro_arw, [1.76389e-3 * DEG; 3]));
+        // Accelerometer bias → the accelerometer bias block, per axis; not velocity.
+        assert!(close(a.accel_bias, [0.02, 0.02, 0.05]));
+        assert!(close(s.initial_bias_sigma_axes().1, [0.02, 0.02, 0.05]));
+        assert!((s.accel_bias.rw_density - 9e-10).abs() < 1e-24);
+        // Gyro drift → the gyro bias block; not attitude.
+        assert!(close(a.gyro_bias, [9e-5 * DEG; 3]));
+        assert!((s.gyro_bias.rw_density - 9e-16 * DEG).abs() < 1e-30);
+        // Velocity → the accelerometer white noise per axis; position → a position random walk.
+        assert!(close(s.accel_vrw, [2.5e-7, 2.5e-7, 8.1e-7]));
+        assert!((s.position_rw - 1e-6).abs() < 1e-20);
+        // No initial velocity or position σ on the sheet: the initializer's.
+        assert_eq!(s.initial_velocity_sigma, None);
+        assert_eq!(s.initial_position_sigma, None);
+    }
+
+    #[test]
+    fn a_simulated_imu_from_the_sheet_has_its_per_axis_turn_on_biases() {
+        use crate::sim::errors::{ImuCorruptor, ImuErrorModel};
+        let t: toml::Table =
+            toml::from_str(include_str!("../../config/imu/seed-vendor-sheet.toml")).unwrap();
+        let cfg: ImuSpecConfig = t["imu"].clone().try_into().unwrap();
+        let model = ImuErrorModel::Physical(cfg.to_spec().unwrap());
+        let n = 2000;
+        let mut ss = [0.0f64; 3];
+        for seed in 0..n {
+            let b = ImuCorruptor::new(&model, seed).true_errors().accel_bias_b;
+            for i in 0..3 {
+                ss[i] += b[i] * b[i];
+            }
+        }
+        let sd = ss.map(|v| (v / n as f64).sqrt());
+        // 2000 draws: σ within ±5 % (3.2 σ of the estimate's own spread, 1.6 %).
+        for (got, want) in sd.iter().zip([0.02, 0.02, 0.05]) {
+            assert!((got / want - 1.0).abs() < 0.05, "{sd:?}");
+        }
     }
 
     #[test]

@@ -61,9 +61,10 @@ struct BiasChannel {
 }
 
 impl BiasChannel {
-    fn new(proc: &ErrorProcess, r: &mut ChaCha8Rng) -> Self {
+    /// `turn_on` is the constant part's σ per axis (the same draws as a scalar σ when they agree).
+    fn new(proc: &ErrorProcess, turn_on: [f64; 3], r: &mut ChaCha8Rng) -> Self {
         BiasChannel {
-            constant: gauss3(r) * proc.initial_sigma,
+            constant: gauss3(r).component_mul(&Vector3::from(turn_on)),
             gm: gauss3(r) * proc.gm_sigma,
             rw: Vector3::zeros(),
             proc: *proc,
@@ -190,8 +191,8 @@ impl ImuCorruptor {
         let state = match model {
             ImuErrorModel::Physical(spec) => State::Physical {
                 spec: *spec,
-                gyro_bias: BiasChannel::new(&spec.gyro_bias, &mut rng),
-                accel_bias: BiasChannel::new(&spec.accel_bias, &mut rng),
+                gyro_bias: BiasChannel::new(&spec.gyro_bias, spec.turn_on_axes().0, &mut rng),
+                accel_bias: BiasChannel::new(&spec.accel_bias, spec.turn_on_axes().1, &mut rng),
                 gyro_scale: gauss3(&mut rng) * spec.gyro_scale_sigma,
                 accel_scale: gauss3(&mut rng) * spec.accel_scale_sigma,
             },

@@ -138,7 +138,7 @@ pub struct AlignContext {
     pub model: ProcessModel,
     /// Per body axis [rad/s].
     pub gyro_bias_sigma: Vector3<f64>,
-    pub accel_bias_sigma: f64,
+    pub accel_bias_sigma: Vector3<f64>,
     pub gyro_scale_sigma: f64,
     pub accel_scale_sigma: f64,
     pub tilt_sigma_rad: f64,

@@ -116,7 +116,7 @@ impl SinCosAligner {
             p[(idx::POS + i, idx::POS + i)] = sigma.pos_ned_m[i].powi(2);
             p[(idx::VEL + i, idx::VEL + i)] = sigma.vel_ned_mps[i].powi(2);
             p[(idx::BG + i, idx::BG + i)] = sigma.gyro_bias[i].powi(2);
-            p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias.powi(2);
+            p[(idx::BA + i, idx::BA + i)] = sigma.accel_bias[i].powi(2);
         }
         // Tilt uncertainty only: the heading in g is 0 by definition; α carries the unknown.
         p[(idx::ATT, idx::ATT)] = sigma.att_rad.x.powi(2);

@@ -639,8 +639,8 @@ impl Engine {
             model: self.process_model(),
             gyro_bias_sigma: self
                 .levelled_bias_sigma
-                .unwrap_or_else(|| Vector3::repeat(spec.gyro_bias.initial_variance().sqrt())),
-            accel_bias_sigma: spec.accel_bias.initial_variance().sqrt(),
+                .unwrap_or_else(|| Vector3::from(spec.initial_bias_sigma_axes().0)),
+            accel_bias_sigma: Vector3::from(spec.initial_bias_sigma_axes().1),
             gyro_scale_sigma: spec.gyro_scale_sigma,
             accel_scale_sigma: spec.accel_scale_sigma,
             tilt_sigma_rad: self.start_tilt_sigma(),

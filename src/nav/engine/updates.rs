@@ -248,15 +248,19 @@ impl Engine {
                     } else {
                         Vector3::repeat(self.cfg.init.vel_sigma_mps.max(1.0))
                     };
-                    let gb_sigma = self.levelled_bias_sigma.unwrap_or_else(|| {
-                        Vector3::repeat(spec.gyro_bias.initial_variance().sqrt())
-                    });
+                    let gb_sigma = self
+                        .levelled_bias_sigma
+                        .unwrap_or_else(|| Vector3::from(spec.initial_bias_sigma_axes().0));
+                    // A given heading is no better than the spec's initial yaw misalignment.
+                    let yaw_sigma = spec
+                        .initial_axes
+                        .map_or(yaw_sigma, |a| yaw_sigma.max(a.attitude_rad[2]));
                     let sigma = InitialSigma {
                         pos_ned_m: pos_sigma,
                         vel_ned_mps: vel_sigma,
                         att_rad: Vector3::new(tilt, tilt, yaw_sigma),
                         gyro_bias: gb_sigma,
-                        accel_bias: spec.accel_bias.initial_variance().sqrt(),
+                        accel_bias: Vector3::from(spec.initial_bias_sigma_axes().1),
                         gyro_scale: spec.gyro_scale_sigma,
                         accel_scale: spec.accel_scale_sigma,
                     };
