@@ -598,7 +598,32 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
             .unwrap();
     let geom = &track["features"][0]["geometry"];
     assert_eq!(geom["type"], "LineString");
-    assert!(geom["coordinates"].as_array().unwrap().len() > 500);
+    let pts = geom["coordinates"].as_array().unwrap();
+    assert!(pts.len() > 500);
+    // The KML: the same track (its first LineString), and one stretch per outage window.
+    let kml = std::fs::read_to_string(dir.path().join("track.kml")).unwrap();
+    let lines: Vec<&str> = kml
+        .split("<coordinates>")
+        .skip(1)
+        .map(|s| s.split("</coordinates>").next().unwrap())
+        .collect();
+    assert_eq!(lines.len(), 1 + 8, "the track and the 8 outages");
+    let first: Vec<Vec<f64>> = lines[0]
+        .split(' ')
+        .map(|p| p.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(first.len(), pts.len());
+    for (k, g) in first.iter().zip(pts) {
+        for i in 0..3 {
+            assert!((k[i] - g[i].as_f64().unwrap()).abs() < 1e-9);
+        }
+    }
+    // A 15 s outage at one point per second.
+    assert!(
+        lines[1..]
+            .iter()
+            .all(|l| (14..=16).contains(&l.split(' ').count()))
+    );
     assert!(
         std::fs::read_to_string(dir.path().join("report.html"))
             .unwrap()

@@ -425,7 +425,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         t_all
     );
     say!(
-        "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg, track.geojson, report.html",
+        "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg, track.geojson, track.kml, report.html",
         a.out.display()
     );
     if let (Some(f), Some(s)) = (cmp_f, cmp_s) {
@@ -476,6 +476,8 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         post_report::geojson(&trace, &windows),
     )
     .context("writing the track")?;
+    std::fs::write(a.out.join("track.kml"), post_report::kml(&trace, &windows))
+        .context("writing the KML track")?;
     post_report::html(&a.out, &trace, &summary, &windows).context("writing the report")?;
     Ok(())
 }

@@ -23,8 +23,9 @@ pub struct Trace {
     /// (t from the start, horizontal error) [s, m], with a reference.
     pub err_fwd: Vec<(f64, f64)>,
     pub err_sm: Vec<(f64, f64)>,
-    /// Smoothed (lon, lat) [deg] for the track.
+    /// Smoothed (lon, lat) [deg] and ellipsoidal height [m] for the track, and their times [s].
     pub lonlat: Vec<(f64, f64, f64)>,
+    pub t_sm: Vec<f64>,
     t0: Option<f64>,
 }
 
@@ -75,6 +76,7 @@ impl Trace {
             s.pos.lat_rad.to_degrees(),
             s.pos.alt_m,
         ));
+        self.t_sm.push(s.t_s);
     }
 }
 
@@ -95,6 +97,45 @@ pub fn geojson(tr: &Trace, windows: &[(f64, f64)]) -> String {
         w.join(","),
         coords.join(",")
     )
+}
+
+/// The smoothed track as KML 2.2 (Google Earth, QGIS and most survey viewers read it): the whole
+/// track as one LineString and each GNSS outage's stretch as its own red LineString, one point per
+/// second. Heights are WGS84 ellipsoidal; KML's `absolute` means above mean sea level, so the lines
+/// are `clampToGround` (the heights stay in the coordinates for tools that read them as they are).
+pub fn kml(tr: &Trace, windows: &[(f64, f64)]) -> String {
+    let coords = |pts: &mut dyn Iterator<Item = &(f64, f64, f64)>| -> String {
+        pts.map(|(lon, lat, h)| format!("{lon:.9},{lat:.9},{h:.3}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let line = |name: &str, style: &str, c: String| {
+        format!(
+            "<Placemark><name>{name}</name><styleUrl>#{style}</styleUrl><LineString><tessellate>1</tessellate><altitudeMode>clampToGround</altitudeMode><coordinates>{c}</coordinates></LineString></Placemark>\n"
+        )
+    };
+    let mut k = String::from(
+        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<kml xmlns=\"http://www.opengis.net/kml/2.2\"><Document><name>navfuse post: smoothed trajectory</name>\n<Style id=\"track\"><LineStyle><color>ffff7f00</color><width>2</width></LineStyle></Style>\n<Style id=\"outage\"><LineStyle><color>ff0000ff</color><width>4</width></LineStyle></Style>\n",
+    );
+    k.push_str(&line(
+        "smoothed trajectory",
+        "track",
+        coords(&mut tr.lonlat.iter()),
+    ));
+    for (a, b) in windows {
+        let mut inside = tr
+            .lonlat
+            .iter()
+            .zip(&tr.t_sm)
+            .filter(|(_, t)| **t >= *a && **t <= *b)
+            .map(|(p, _)| p);
+        let c = coords(&mut inside);
+        if !c.is_empty() {
+            k.push_str(&line(&format!("GNSS outage {a:.3}–{b:.3} s"), "outage", c));
+        }
+    }
+    k.push_str("</Document></kml>\n");
+    k
 }
 
 pub fn html(dir: &Path, tr: &Trace, summary: &str, windows: &[(f64, f64)]) -> anyhow::Result<()> {
