@@ -400,7 +400,12 @@ fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
 
 /// `navfuse calibrate` on one recording (with `base` as its starting config), returning the config it
 /// wrote and its table.
-fn calibrate_on(name: &str, base: Option<&str>, dir: &std::path::Path) -> (PathBuf, toml::Table) {
+fn calibrate_on(
+    name: &str,
+    base: Option<&str>,
+    extra: &[&str],
+    dir: &std::path::Path,
+) -> (PathBuf, toml::Table) {
     let d = flight_dir(name);
     let out = dir.join(format!("{name}.toml"));
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"));
@@ -412,7 +417,8 @@ fn calibrate_on(name: &str, base: Option<&str>, dir: &std::path::Path) -> (PathB
         .arg("--out")
         .arg(&out)
         .arg("--report")
-        .arg(dir.join(format!("{name}-report")));
+        .arg(dir.join(format!("{name}-report")))
+        .args(extra);
     if let Some(b) = base {
         cmd.arg("--config")
             .arg(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(b));
@@ -431,6 +437,7 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     let (cfg, t) = calibrate_on(
         "rtklibexplorer-drive-0708",
         Some("config/flights/user/drive-installer.toml"),
+        &[],
         dir.path(),
     );
     let imu_offset = t["timing"]["imu_offset_s"].as_float().unwrap();
@@ -488,9 +495,50 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
 }
 
 #[test]
+fn calibrate_finds_the_drive_s_mounting_from_the_course() {
+    // GIVEN only the antenna's lever arm (no mounting: the IMU case is 6.8° pitched and 5.4° yawed
+    // in the car by the installer's measure),
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("lever-only.toml");
+    std::fs::write(&base, "[gnss]\nlever_arm_b_m = [0.0, -0.05, 0.0]\n").unwrap();
+    // WHEN calibrate is told the car has no sideslip,
+    let (cfg, t) = calibrate_on(
+        "rtklibexplorer-drive-0708",
+        Some(base.to_str().unwrap()),
+        &["--mounting-from-course"],
+        dir.path(),
+    );
+    let m: Vec<f64> = t["mounting"]["imu_rpy_deg"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_float().unwrap())
+        .collect();
+    let r = run_with(
+        "rtklibexplorer-drive-0708",
+        cfg.to_str().unwrap(),
+        Some("period=60,length=15,speed=3"),
+    );
+    let o = r.outages.unwrap();
+    println!(
+        "mounting from the course {m:?} (installer [0, -6.79, 5.35]); outages largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°",
+        o.mean_max_inside_m, o.max_max_inside_m, r.course.median_abs_deg
+    );
+    // THEN the pitch and yaw come back near the installer's (measured −6.919°, 5.892°: 0.13° and
+    // 0.54° from the installer's; from the installer's base it finds 5.736° too),
+    assert!((m[1] + 6.919).abs() < 0.05, "{m:?}");
+    assert!((m[2] - 5.892).abs() < 0.05, "{m:?}");
+    // AND the drive navigates as with the installer's mounting (measured 7.42 / 20.78 m; with the
+    // installer's mounting calibrated 7.47 / 20.76 m).
+    assert_eq!(r.sum.engine.resets, 0);
+    assert!(o.mean_max_inside_m < 7.6, "{o:?}");
+    assert!(o.max_max_inside_m < 21.1, "{o:?}");
+}
+
+#[test]
 fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, t) = calibrate_on("rtklibexplorer-walk-0827", None, dir.path());
+    let (cfg, t) = calibrate_on("rtklibexplorer-walk-0827", None, &[], dir.path());
     // At walking pace there is no course rate to time the IMU by (the latency needs 3 m/s): only the
     // velocity's time of validity is written (measured −0.134 s).
     assert!(

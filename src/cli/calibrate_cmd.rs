@@ -24,6 +24,9 @@ pub struct CalibrateArgs {
     pub report: Option<PathBuf>,
     /// Initial σ of the lever-arm states in the refinement pass [m].
     pub lever_arm_sigma_m: f64,
+    /// Also write the mounting's yaw and pitch from the velocity's direction in the body frame (a
+    /// vehicle without sideslip).
+    pub mounting_from_course: bool,
 }
 
 /// A lever-arm axis is written when the refinement pass's σ for it is below this [m]: the filter
@@ -415,6 +418,11 @@ pub struct RunStats {
     /// The calibration states at the end of the record, when the config has them.
     #[serde(skip)]
     pub calib: Option<navfuse::nav::CalibEstimate>,
+    /// Direction of the velocity in the body frame (yaw, pitch above the body x–y plane) [rad] at
+    /// navigating epochs faster than 5 m/s and turning slower than 2 °/s: for a vehicle without
+    /// sideslip, the mounting's error.
+    #[serde(skip)]
+    pub v_body_dir: Vec<(f64, f64)>,
 }
 
 impl RunStats {
@@ -455,6 +463,15 @@ pub fn run_stats(cfg: &Config, imu: &Path, gnss: &Path) -> anyhow::Result<RunSta
             course.push(s.t_s, s.euler().2, s.mode);
             if s.calib.is_some() {
                 st.calib = s.calib;
+            }
+            let speed = s.v_n.x.hypot(s.v_n.y);
+            if s.mode == navfuse::nav::Mode::Nav
+                && speed > 5.0
+                && s.omega_ib_b.z.abs() < 2f64.to_radians()
+            {
+                let v_b = s.q_nb.inverse() * s.v_n;
+                st.v_body_dir
+                    .push((v_b.y.atan2(v_b.x), (-v_b.z).atan2(v_b.x.hypot(v_b.y))));
             }
             for r in reps {
                 if !matches!(r.kind, MeasKind::GnssPosition | MeasKind::GnssVelocity)
@@ -548,7 +565,10 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
     let doc = render(&w, &header);
     // What is written must load: a value that does not would only show at the next replay.
     let cal_cfg = Config::from_toml(&doc).context("the calibrated config does not load (a bug)")?;
-    refine_lever_arm(&mut w, &cal_cfg, &a)?;
+    let v_dir = refine_lever_arm(&mut w, &cal_cfg, &a)?;
+    if a.mounting_from_course {
+        mounting_from_course(&mut w, &cal_cfg, &v_dir);
+    }
     let doc = render(&w, &header);
     let cal_cfg = Config::from_toml(&doc).context("the calibrated config does not load (a bug)")?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -571,7 +591,11 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
 /// lever-arm (and time-offset) states on, from the base's lever arm with σ `--lever-arm-sigma`; each
 /// axis whose σ ends below [`MAX_LEVER_SIGMA_M`] is written with the estimate, the others keep the
 /// base's value (the motion did not show them).
-fn refine_lever_arm(w: &mut Written, cal_cfg: &Config, a: &CalibrateArgs) -> anyhow::Result<()> {
+fn refine_lever_arm(
+    w: &mut Written,
+    cal_cfg: &Config,
+    a: &CalibrateArgs,
+) -> anyhow::Result<Vec<(f64, f64)>> {
     if !(a.lever_arm_sigma_m.is_finite() && a.lever_arm_sigma_m > 0.0) {
         anyhow::bail!("--lever-arm-sigma must be > 0 m");
     }
@@ -585,7 +609,7 @@ fn refine_lever_arm(w: &mut Written, cal_cfg: &Config, a: &CalibrateArgs) -> any
     let st = run_stats(&cfg, &a.imu, &a.gnss)?;
     let Some(c) = st.calib else {
         eprintln!("calibrate: the refinement pass never navigated; the base's lever arm is kept");
-        return Ok(());
+        return Ok(st.v_body_dir);
     };
     let base = cal_cfg.gnss.lever_arm_b_m;
     let mut lever = base;
@@ -612,7 +636,61 @@ fn refine_lever_arm(w: &mut Written, cal_cfg: &Config, a: &CalibrateArgs) -> any
         toml::Value::Array(lever.iter().map(|v| toml::Value::Float(*v)).collect()),
         &why,
     );
-    Ok(())
+    Ok(st.v_body_dir)
+}
+
+/// For a vehicle without sideslip the velocity points along the body x axis: its direction in the
+/// filter's body frame on straight stretches (median over the epochs) is the mounting's yaw and pitch
+/// error. The new mounting C_b's = C_b'b·C_bs, with b' the frame whose x axis is that direction
+/// (C_bb' = R_z(yaw)·R_y(pitch)); the velocity does not show the roll, which changes only as the
+/// composition's ZYX angles do. The lever arm and noise written before are in the base's body axes
+/// (a few degrees apart).
+fn mounting_from_course(w: &mut Written, cal_cfg: &Config, v_dir: &[(f64, f64)]) {
+    use navfuse::nav::rotation::{euler_from_quat, quat_from_euler};
+    if v_dir.len() < 500 {
+        eprintln!(
+            "calibrate: {} straight epochs above 5 m/s: too few for the mounting from the course; the base's is kept",
+            v_dir.len()
+        );
+        return;
+    }
+    let yaw = median(v_dir.iter().map(|d| d.0).collect());
+    let pitch = median(v_dir.iter().map(|d| d.1).collect());
+    // The epochs' own spread (interquartile range / 1.349), for the comment: the epochs are
+    // correlated, so the median's error is not this over √n.
+    let spread = |k: usize| {
+        let mut v: Vec<f64> = v_dir
+            .iter()
+            .map(|d| if k == 0 { d.0 } else { d.1 })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        (v[3 * v.len() / 4] - v[v.len() / 4]) / 1.349
+    };
+    let m = cal_cfg.mounting.imu_rpy_deg.map(f64::to_radians);
+    let q_bs = quat_from_euler(m[0], m[1], m[2]);
+    let q_bb2 = quat_from_euler(0.0, pitch, yaw);
+    let (r, p, y) = euler_from_quat(&(q_bb2.inverse() * q_bs));
+    let rpy = [r, p, y].map(|v| (v.to_degrees() * 1e3).round() / 1e3);
+    println!(
+        "mounting from the course: velocity in the body frame {:+.3}° yaw, {:+.3}° pitch over {} straight epochs → imu_rpy_deg {rpy:?}",
+        yaw.to_degrees(),
+        pitch.to_degrees(),
+        v_dir.len()
+    );
+    w.set(
+        "mounting",
+        "imu_rpy_deg",
+        toml::Value::Array(rpy.iter().map(|v| toml::Value::Float(*v)).collect()),
+        &[format!(
+            "the velocity's direction in the body frame, median of {} straight epochs above 5 m/s (a vehicle without sideslip): yaw {:+.3}°, pitch {:+.3}° (epoch spread {:.2}° / {:.2}°) from the base's {:?}; the velocity does not show the roll",
+            v_dir.len(),
+            yaw.to_degrees(),
+            pitch.to_degrees(),
+            spread(0).to_degrees(),
+            spread(1).to_degrees(),
+            cal_cfg.mounting.imu_rpy_deg
+        )],
+    );
 }
 
 fn print_summary(cal: &Calibration, bad_imu: u64, bad_gnss: u64) {

@@ -182,6 +182,11 @@ pub enum Cmd {
         /// lever-arm states in the refinement pass.
         #[arg(long, default_value_t = 1.0)]
         lever_arm_sigma: f64,
+        /// A vehicle without sideslip (a car, a boat at speed; not a helicopter): also write the
+        /// mounting's yaw and pitch, from the direction of the velocity in the body frame on straight
+        /// stretches faster than 5 m/s.
+        #[arg(long)]
+        mounting_from_course: bool,
     },
     /// Post-process a flight: the forward filter, then a Rauch–Tung–Striebel backward pass; writes
     /// forward.csv, smoothed.csv, trajectory.sbet and trajectory.smrmsg into --out.
@@ -525,6 +530,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             report,
             lever_arm_sigma,
+            mounting_from_course,
         } => calibrate_cmd::run(calibrate_cmd::CalibrateArgs {
             imu,
             gnss,
@@ -532,6 +538,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             report,
             lever_arm_sigma_m: lever_arm_sigma,
+            mounting_from_course,
         }),
         Cmd::Imu {
             cmd: ImuCmd::Allan { imu, from, to, out },
