@@ -9,6 +9,13 @@
 //! - `/tf` — `foxglove.FrameTransform` `map` → `base_link`, the same transform.
 //! - `/navfuse/solution` — every column of the row (mode, σ, biases) as JSON (schema `navfuse.Solution`).
 //!
+//! With the flight's raw sensor logs (`--imu FILE`, `--gnss FILE`: the CSVs of FORMATS.md):
+//! - `/navfuse/imu` — every IMU row as JSON (schema `navfuse.ImuSample`: rates or increments, as the
+//!   file has them, in the IMU's axes);
+//! - `/navfuse/gnss` — every GNSS row as JSON (schema `navfuse.GnssFix`), and `/navfuse/gnss/fix`
+//!   the rows with a position as `foxglove.LocationFix` (covariance from their σ when given, else
+//!   `position_covariance_type` 0), so the receiver's track shows beside the solution's.
+//!
 //! Frames: navfuse's attitude is body FRD → NED; q_ENU←FLU = q_ENU←NED · q_NED←FRD · q_FRD←FLU, with
 //! q_ENU←NED = (w 0, x √½, y √½, z 0) and q_FRD←FLU = 180° about x = (0, 1, 0, 0). Times: the message's
 //! `log_time` and the `timestamp` are the row's `t_s` (the solution's time base: GPS seconds of week
@@ -19,7 +26,8 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter};
 
-const USAGE: &str = "usage: navfuse-export --solution FILE --mcap OUT.mcap";
+const USAGE: &str =
+    "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]";
 
 fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
     [
@@ -67,7 +75,132 @@ fn quat() -> Value {
     json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}})
 }
 
-fn run(solution: &str, out: &str) -> Result<(u64, u64), String> {
+/// A CSV row as a JSON object: numbers where a field parses as a finite number, text otherwise
+/// (`mode`), null where empty.
+fn row_json(cols: &[String], f: &[&str]) -> Value {
+    Value::Object(
+        cols.iter()
+            .zip(f)
+            .map(|(c, x)| {
+                let val = match x.parse::<f64>() {
+                    Ok(n) if c != "mode" && n.is_finite() => json!(n),
+                    _ if x.is_empty() => Value::Null,
+                    _ => json!(x),
+                };
+                (c.clone(), val)
+            })
+            .collect(),
+    )
+}
+
+/// A Foxglove time of `t` seconds (≥ 0).
+fn stamp(t: f64) -> Value {
+    let sec = t.floor();
+    json!({"sec": sec as u64, "nsec": ((t - sec) * 1e9).round().min(999_999_999.0) as u64})
+}
+
+/// Writes every row of a raw sensor CSV on `channel` (and, for GNSS rows with a position, a
+/// LocationFix on `fix`): (rows written, rows skipped).
+fn raw_stream<W: std::io::Write + std::io::Seek>(
+    w: &mut mcap::Writer<W>,
+    path: &str,
+    channel: u16,
+    fix: Option<u16>,
+) -> Result<(u64, u64), String> {
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot open {path}: {e}"))?;
+    let mut lines = BufReader::new(f).lines();
+    let header = loop {
+        let l = lines
+            .next()
+            .ok_or_else(|| format!("{path}: empty"))?
+            .map_err(|e| format!("{path}: {e}"))?;
+        if !l.trim().is_empty() && !l.starts_with('#') {
+            break l;
+        }
+    };
+    let cols: Vec<String> = header
+        .trim()
+        .split(',')
+        .map(|c| c.trim().to_string())
+        .collect();
+    let t_col = cols
+        .iter()
+        .position(|c| c == "t_s")
+        .ok_or_else(|| format!("{path}: no column t_s (is it a FORMATS.md CSV?)"))?;
+    let at = |n: &str| cols.iter().position(|c| c == n);
+    let pos = [at("lat_deg"), at("lon_deg"), at("alt_m")];
+    let std = [at("std_n_m"), at("std_e_m"), at("std_d_m")];
+    let (mut rows, mut bad, mut seq) = (0u64, 0u64, 0u32);
+    for line in lines {
+        let Ok(line) = line else {
+            bad += 1;
+            continue;
+        };
+        if line.trim().is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = line.trim().split(',').map(str::trim).collect();
+        let Some(t) = f
+            .get(t_col)
+            .and_then(|x| x.parse::<f64>().ok())
+            .filter(|t| t.is_finite() && *t >= 0.0)
+        else {
+            bad += 1;
+            continue;
+        };
+        let t_ns = (t * 1e9).round() as u64;
+        let mut put = |ch: u16, m: &Value| -> Result<(), String> {
+            let data = serde_json::to_vec(m).map_err(|x| x.to_string())?;
+            w.write_to_known_channel(
+                &MessageHeader {
+                    channel_id: ch,
+                    sequence: seq,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                },
+                &data,
+            )
+            .map_err(|x| format!("{path}: {x}"))
+        };
+        put(channel, &row_json(&cols, &f))?;
+        let num = |i: Option<usize>| {
+            i.and_then(|i| f.get(i))
+                .and_then(|x| x.parse::<f64>().ok())
+                .filter(|x| x.is_finite())
+        };
+        if let (Some(ch), [Some(lat), Some(lon), Some(alt)]) = (fix, pos.map(num)) {
+            let (cov, kind) = match std.map(num) {
+                [Some(n), Some(e), Some(d)] => {
+                    (vec![e * e, 0.0, 0.0, 0.0, n * n, 0.0, 0.0, 0.0, d * d], 2)
+                }
+                _ => (vec![0.0; 9], 0),
+            };
+            put(
+                ch,
+                &json!({"timestamp": stamp(t), "frame_id": "gnss", "latitude": lat, "longitude": lon,
+                        "altitude": alt, "position_covariance": cov, "position_covariance_type": kind}),
+            )?;
+        }
+        seq = seq.wrapping_add(1);
+        rows += 1;
+    }
+    Ok((rows, bad))
+}
+
+/// Schema of a raw CSV's rows: any columns (the file's header names them).
+fn raw_schema() -> Vec<u8> {
+    let mut s =
+        json!({"type": "object", "additionalProperties": {"type": ["number", "string", "null"]}});
+    s["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
+    serde_json::to_vec(&s).unwrap_or_default()
+}
+
+fn run(
+    solution: &str,
+    out: &str,
+    imu: Option<&str>,
+    gnss: Option<&str>,
+) -> Result<(u64, u64), String> {
     let f = std::fs::File::open(solution).map_err(|e| format!("cannot open {solution}: {e}"))?;
     let mut lines = BufReader::new(f).lines();
     let header = lines
@@ -178,9 +311,7 @@ fn run(solution: &str, out: &str) -> Result<(u64, u64), String> {
         let east = (lon - o[1]) * deg * r * (o[0] * deg).cos();
         let north = (lat - o[0]) * deg * r;
         let up = alt - o[2];
-        let sec = t.floor();
-        let ts =
-            json!({"sec": sec as u64, "nsec": ((t - sec) * 1e9).round().min(999_999_999.0) as u64});
+        let ts = stamp(t);
         let (sn, se, sd) = (v[7], v[8], v[9]);
         let msgs = [
             json!({"timestamp": ts, "frame_id": "base_link", "latitude": lat, "longitude": lon, "altitude": alt,
@@ -192,18 +323,7 @@ fn run(solution: &str, out: &str) -> Result<(u64, u64), String> {
             json!({"timestamp": ts, "parent_frame_id": "map", "child_frame_id": "base_link",
                    "translation": {"x": east, "y": north, "z": up},
                    "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}),
-            Value::Object(
-                cols.iter()
-                    .zip(&f)
-                    .map(|(c, x)| {
-                        let val = match x.parse::<f64>() {
-                            Ok(n) if c != "mode" && n.is_finite() => json!(n),
-                            _ => json!(x),
-                        };
-                        (c.clone(), val)
-                    })
-                    .collect(),
-            ),
+            row_json(&cols, &f),
         ];
         let t_ns = (t * 1e9).round() as u64;
         for (c, m) in ch.iter().zip(&msgs) {
@@ -222,6 +342,24 @@ fn run(solution: &str, out: &str) -> Result<(u64, u64), String> {
         seq = seq.wrapping_add(1);
         rows += 1;
     }
+    for (path, name, topic, fix) in [
+        (imu, "navfuse.ImuSample", "/navfuse/imu", false),
+        (gnss, "navfuse.GnssFix", "/navfuse/gnss", true),
+    ] {
+        let Some(path) = path else { continue };
+        let s = w.add_schema(name, "jsonschema", &raw_schema()).map_err(e)?;
+        let c = w.add_channel(s, topic, "json", &md).map_err(e)?;
+        let fc = if fix {
+            Some(
+                w.add_channel(loc_s, "/navfuse/gnss/fix", "json", &md)
+                    .map_err(e)?,
+            )
+        } else {
+            None
+        };
+        let (n, b) = raw_stream(&mut w, path, c, fc)?;
+        eprintln!("navfuse-export: {path}: {n} rows ({b} skipped) → {topic}");
+    }
     w.finish().map_err(e)?;
     Ok((rows, bad))
 }
@@ -238,7 +376,12 @@ fn main() {
         eprintln!("{USAGE}");
         std::process::exit(2);
     };
-    match run(&sol, &out) {
+    match run(
+        &sol,
+        &out,
+        get("--imu").as_deref(),
+        get("--gnss").as_deref(),
+    ) {
         Ok((rows, bad)) => eprintln!("navfuse-export: {rows} rows ({bad} skipped) → {out}"),
         Err(e) => {
             eprintln!("navfuse-export: {e}");

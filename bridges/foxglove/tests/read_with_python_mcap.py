@@ -1,6 +1,6 @@
 """Reads navfuse-export's MCAP with the Python `mcap` package (an independent reader) and compares
-every message with the solution row it came from. usage: read_with_python_mcap.py FILE.mcap SOLUTION.csv
--> JSON summary on stdout."""
+every message with the solution row it came from (and, when given, the raw IMU and GNSS rows).
+usage: read_with_python_mcap.py FILE.mcap SOLUTION.csv [IMU.csv GNSS.csv] -> JSON summary on stdout."""
 import csv, json, math, sys
 
 from mcap.reader import make_reader
@@ -8,6 +8,11 @@ from mcap.reader import make_reader
 path, sol = sys.argv[1], sys.argv[2]
 rows = list(csv.DictReader(open(sol)))
 by_ns = {round(float(r["t_s"]) * 1e9): r for r in rows}
+raw = {}
+if len(sys.argv) > 4:
+    for topic, f in (("/navfuse/imu", sys.argv[3]), ("/navfuse/gnss", sys.argv[4])):
+        raw[topic] = {round(float(r["t_s"]) * 1e9): r for r in csv.DictReader(open(f))}
+    raw["/navfuse/gnss/fix"] = raw["/navfuse/gnss"]
 
 
 def zyx(x, y, z, w):
@@ -23,7 +28,7 @@ def wrap(d):
 
 out = {"counts": {}, "schemas": {}, "errors": {"lat_deg": 0.0, "lon_deg": 0.0, "alt_m": 0.0,
        "enu_euler_deg": 0.0, "cov": 0.0, "tf_vs_pose": 0.0, "solution_fields": 0, "unmatched": 0,
-       "stamp_ns": 0}}
+       "stamp_ns": 0, "raw_fields": 0, "raw_unmatched": 0, "gnss_fix": 0.0}}
 e = out["errors"]
 with open(path, "rb") as f:
     reader = make_reader(f)
@@ -31,6 +36,22 @@ with open(path, "rb") as f:
         out["counts"][channel.topic] = out["counts"].get(channel.topic, 0) + 1
         out["schemas"][channel.topic] = [schema.name, schema.encoding, channel.message_encoding]
         m = json.loads(message.data)
+        if channel.topic in raw:
+            r = raw[channel.topic].get(message.log_time)
+            if r is None:
+                e["raw_unmatched"] += 1
+                continue
+            if channel.topic == "/navfuse/gnss/fix":
+                e["gnss_fix"] = max(e["gnss_fix"], abs(m["latitude"] - float(r["lat_deg"])),
+                                    abs(m["longitude"] - float(r["lon_deg"])),
+                                    abs(m["position_covariance"][4] - float(r["std_n_m"]) ** 2))
+            else:
+                for k, v in r.items():
+                    if v == "":
+                        e["raw_fields"] += m[k] is not None
+                    else:
+                        e["raw_fields"] += abs(m[k] - float(v)) > 1e-12 * max(1.0, abs(float(v)))
+            continue
         r = by_ns.get(message.log_time)
         if r is None:
             e["unmatched"] += 1
