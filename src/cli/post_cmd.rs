@@ -118,6 +118,10 @@ fn start_heading(forward: &[Solution], runs: &[SmoothedRun]) -> Option<(f64, f64
     Some((navfuse::nav::rotation::wrap_pi(yaw), sigma))
 }
 
+/// The longest alignment whose heading is carried back to the start [s]: beyond, the gyro's drift
+/// over the carry makes the start heading no better than the forward filter's.
+const MAX_CARRY_BACK_S: f64 = 600.0;
+
 /// Share of epochs whose north and east errors are both within 3σ (the smoothed σ's consistency).
 struct Within3Sigma {
     n: u64,
@@ -309,15 +313,25 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     };
     let t0 = Instant::now();
     // Pass 1: the forward solution is written and scored as it comes; only the alignment's solutions
-    // (up to the first the smoother covers) are kept, for the heading carried back.
+    // (up to the first the smoother covers) are kept, for the heading carried back — at most
+    // MAX_CARRY_BACK_S of them: a flight that never aligns keeps nothing per sample either.
     let mut prefix: Vec<Solution> = Vec::new();
+    let mut prefix_dropped = false;
     let mut dec = Decimator {
         period,
         next: f64::NEG_INFINITY,
     };
     let (runs, duration_s, imu_samples, _) = pass(&src, ecfg, |f, reps| {
-        if prefix.last().is_none_or(|p| p.filter_step.is_none()) {
-            prefix.push(*f);
+        if !prefix_dropped && prefix.last().is_none_or(|p| p.filter_step.is_none()) {
+            if prefix
+                .first()
+                .is_some_and(|p| f.t_s - p.t_s > MAX_CARRY_BACK_S)
+            {
+                prefix_dropped = true;
+                prefix = Vec::new();
+            } else {
+                prefix.push(*f);
+            }
         }
         if dec.due(f.t_s) {
             write_solution_row(&mut wf, f, calib_cols)?;

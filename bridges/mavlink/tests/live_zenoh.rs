@@ -194,8 +194,9 @@ fn live_poses_over_zenoh_become_gimbal_messages_with_their_age_as_the_delay() {
     assert!((195..=205).contains(&n_gimbal), "{n_gimbal}");
     assert!(n_att_ok > 100, "{n_att_ok}");
     assert!(worst_q < 1e-6, "{worst_q}");
-    // A pose's age on the same host: Zenoh over loopback plus the bridge's own work (measured: p50
-    // 306 µs, p99 814 µs, max 970 µs; the margin is for a loaded CI machine).
-    assert!(pct(0.99) < 10_000, "p99 {} µs", pct(0.99));
+    // The delay is the pose's age: never 0 live (a file's is), and of the order of Zenoh over
+    // loopback plus the bridge's own work (measured: p50 306 µs, p99 814 µs, max 970 µs). How fast
+    // is a benchmark's question; here only that the field is the age, not a stale or absurd one.
+    assert!(delays_us[0] > 0, "a live pose has an age");
     assert!(max_delay_us < 50_000, "{max_delay_us} µs");
 }

@@ -14,6 +14,20 @@ pub enum Filter {
     S25(Box<Eskf<{ idx::N25 }>>),
 }
 
+/// The filter of a size (scale factors, calibration block): `$make` is expanded once per size, so
+/// that the `Eskf<N>` it builds is inferred from the variant.
+macro_rules! sized_filter {
+    ($scale:expr, $cal:expr, $make:expr) => {
+        match ($scale, $cal) {
+            (false, false) => Filter::S15(Box::new($make)),
+            (true, false) => Filter::S21(Box::new($make)),
+            (false, true) => Filter::S19(Box::new($make)),
+            (true, true) => Filter::S25(Box::new($make)),
+        }
+    };
+}
+pub(super) use sized_filter;
+
 /// Calls the same method on whichever filter size is in use.
 macro_rules! with_filter {
     ($f:expr, $k:ident => $body:expr) => {

@@ -19,6 +19,7 @@ mod updates;
 
 pub use config::*;
 pub use filter::Filter;
+use filter::sized_filter;
 use level::{Leveller, StillDetector};
 
 use super::adapt::{Adapter, NoiseScales, VibrationMeter};
@@ -209,12 +210,11 @@ impl Engine {
         model: ProcessModel,
     ) -> Filter {
         let dt = self.cfg.cov_interval_s;
-        let mut f = match (self.cfg.scale_factor_states, self.cfg.calib.any()) {
-            (false, false) => Filter::S15(Box::new(Eskf::new(nav, err, sigma, model, dt))),
-            (true, false) => Filter::S21(Box::new(Eskf::new(nav, err, sigma, model, dt))),
-            (false, true) => Filter::S19(Box::new(Eskf::new(nav, err, sigma, model, dt))),
-            (true, true) => Filter::S25(Box::new(Eskf::new(nav, err, sigma, model, dt))),
-        };
+        let mut f = sized_filter!(
+            self.cfg.scale_factor_states,
+            self.cfg.calib.any(),
+            Eskf::new(nav, err, sigma, model, dt)
+        );
         self.init_calibration(&mut f);
         f
     }
@@ -259,32 +259,11 @@ impl Engine {
             p
         }
         let (dt, spec) = (self.cfg.cov_interval_s, &self.cfg.imu);
-        let mut f = match (self.cfg.scale_factor_states, self.cfg.calib.any()) {
-            (false, false) => {
-                Filter::S15(Box::new(Eskf::with_covariance(nav, err, *p15, model, dt)))
-            }
-            (true, false) => Filter::S21(Box::new(Eskf::with_covariance(
-                nav,
-                err,
-                embed(p15, spec),
-                model,
-                dt,
-            ))),
-            (false, true) => Filter::S19(Box::new(Eskf::with_covariance(
-                nav,
-                err,
-                embed(p15, spec),
-                model,
-                dt,
-            ))),
-            (true, true) => Filter::S25(Box::new(Eskf::with_covariance(
-                nav,
-                err,
-                embed(p15, spec),
-                model,
-                dt,
-            ))),
-        };
+        let mut f = sized_filter!(
+            self.cfg.scale_factor_states,
+            self.cfg.calib.any(),
+            Eskf::with_covariance(nav, err, embed(p15, spec), model, dt)
+        );
         self.init_calibration(&mut f);
         f
     }
