@@ -19,6 +19,9 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod frames;
+pub mod solution;
+
 /// Major version of the message layouts below: bumped on any change an older decoder cannot read.
 pub const SCHEMA_VERSION: u16 = 2;
 /// Minor version: bumped when fields are appended at the end of a message (see the crate docs).

@@ -22,40 +22,13 @@
 //! for GNSS-timed logs).
 
 use mcap::records::MessageHeader;
+use navfuse_proto::frames::{enu_flu, quat_from_euler};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter};
 
 const USAGE: &str =
     "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]";
-
-fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
-}
-
-/// Body FRD → NED (w, x, y, z) of ZYX Euler angles [rad].
-fn quat_from_euler(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
-    let (sr, cr) = (0.5 * roll).sin_cos();
-    let (sp, cp) = (0.5 * pitch).sin_cos();
-    let (sy, cy) = (0.5 * yaw).sin_cos();
-    [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
-}
-
-/// Body FLU → ENU (w, x, y, z) of navfuse's FRD → NED attitude.
-fn enu_flu(q_nb: &[f64; 4]) -> [f64; 4] {
-    let h = std::f64::consts::FRAC_1_SQRT_2;
-    quat_mul(&quat_mul(&[0.0, h, h, 0.0], q_nb), &[0.0, 1.0, 0.0, 0.0])
-}
 
 fn schema(props: Value) -> Vec<u8> {
     let mut s = json!({"type": "object", "properties": props});

@@ -27,32 +27,13 @@
 
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-/// One solution row (the columns the bridge uses).
-#[derive(Debug, Clone, Copy)]
-struct Row {
-    t_s: f64,
-    lat_deg: f64,
-    lon_deg: f64,
-    alt_m: f64,
-    v_ned: [f64; 3],
-    rpy_deg: [f64; 3],
-    std_ned_m: [f64; 3],
-    std_v_ned: [f64; 3],
-    std_yaw_deg: f64,
-    mode: Mode,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Mode {
-    Align,
-    Nav,
-    Coast,
-    Degraded,
-}
+use navfuse_proto::Mode;
+use navfuse_proto::frames::{body_rate, quat_from_euler};
+use navfuse_proto::solution::{PoseFilter, SolutionRow as Row, read_solution_csv};
 
 struct Args {
     from_solution: String,
@@ -174,122 +155,6 @@ fn parse_args() -> Result<Args, String> {
     Ok(a)
 }
 
-/// Reads the solution CSV by its header names; malformed rows are counted and skipped.
-fn read_rows(path: &str) -> Result<(Vec<Row>, u64), String> {
-    let f = std::fs::File::open(path).map_err(|e| format!("cannot open {path}: {e}"))?;
-    let mut lines = BufReader::new(f).lines();
-    let header = lines
-        .next()
-        .ok_or_else(|| format!("{path}: empty"))?
-        .map_err(|e| format!("{path}: {e}"))?;
-    let cols: Vec<&str> = header.trim().split(',').collect();
-    let need = [
-        "t_s",
-        "lat_deg",
-        "lon_deg",
-        "alt_m",
-        "vn_mps",
-        "ve_mps",
-        "vd_mps",
-        "roll_deg",
-        "pitch_deg",
-        "yaw_deg",
-        "std_n_m",
-        "std_e_m",
-        "std_d_m",
-        "std_vn_mps",
-        "std_ve_mps",
-        "std_vd_mps",
-        "std_yaw_deg",
-        "mode",
-    ];
-    let mut idx = [0usize; 18];
-    for (k, n) in need.iter().enumerate() {
-        idx[k] = cols
-            .iter()
-            .position(|c| c == n)
-            .ok_or_else(|| format!("{path}: no column {n} (is it a navfuse solution CSV?)"))?;
-    }
-    let (mut rows, mut bad) = (Vec::new(), 0u64);
-    for line in lines {
-        let Ok(line) = line else {
-            bad += 1;
-            continue;
-        };
-        let f: Vec<&str> = line.trim().split(',').collect();
-        let num = |k: usize| f.get(idx[k]).and_then(|s| s.parse::<f64>().ok());
-        let mode = match f.get(idx[17]).copied() {
-            Some("align") => Mode::Align,
-            Some("nav") => Mode::Nav,
-            Some("coast") => Mode::Coast,
-            Some("degraded") => Mode::Degraded,
-            _ => {
-                bad += 1;
-                continue;
-            }
-        };
-        let v: Option<Vec<f64>> = (0..17).map(num).collect();
-        let Some(v) = v.filter(|v| v.iter().all(|x| x.is_finite())) else {
-            bad += 1;
-            continue;
-        };
-        if rows.last().is_some_and(|r: &Row| v[0] <= r.t_s) {
-            bad += 1;
-            continue;
-        }
-        rows.push(Row {
-            t_s: v[0],
-            lat_deg: v[1],
-            lon_deg: v[2],
-            alt_m: v[3],
-            v_ned: [v[4], v[5], v[6]],
-            rpy_deg: [v[7], v[8], v[9]],
-            std_ned_m: [v[10], v[11], v[12]],
-            std_v_ned: [v[13], v[14], v[15]],
-            std_yaw_deg: v[16],
-            mode,
-        });
-    }
-    Ok((rows, bad))
-}
-
-/// Body FRD → NED quaternion (w, x, y, z) of ZYX Euler angles [rad].
-fn quat_from_euler(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
-    let (sr, cr) = (0.5 * roll).sin_cos();
-    let (sp, cp) = (0.5 * pitch).sin_cos();
-    let (sy, cy) = (0.5 * yaw).sin_cos();
-    [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
-}
-
-fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
-}
-
-/// Body rate [rad/s, FRD] that turns `q0` into `q1` over `dt`.
-fn body_rate(q0: &[f64; 4], q1: &[f64; 4], dt: f64) -> [f64; 3] {
-    let inv = [q0[0], -q0[1], -q0[2], -q0[3]];
-    let mut d = quat_mul(&inv, q1);
-    if d[0] < 0.0 {
-        d = d.map(|x| -x);
-    }
-    let s = (d[1] * d[1] + d[2] * d[2] + d[3] * d[3]).sqrt();
-    let angle = 2.0 * s.atan2(d[0]);
-    if s < 1e-15 || dt <= 0.0 {
-        return [0.0; 3];
-    }
-    [d[1], d[2], d[3]].map(|x| x / s * angle / dt)
-}
-
 fn wrap_pi(x: f64) -> f64 {
     let y = (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI);
     y - std::f64::consts::PI
@@ -324,7 +189,7 @@ impl Every {
 
 fn estimator_flags(r: &Row, max_sigma_deg: f64) -> EstimatorStatusFlags {
     let mut f = EstimatorStatusFlags::empty();
-    if r.mode != Mode::Align && r.std_yaw_deg <= max_sigma_deg {
+    if r.mode != Mode::Align && r.std_rpy_deg[2] <= max_sigma_deg {
         f |= EstimatorStatusFlags::ESTIMATOR_ATTITUDE;
     }
     match r.mode {
@@ -485,7 +350,7 @@ impl Bridge {
                     repr_offset_q: [0.0; 4],
                 }))?;
         }
-        let speed = r.v_ned[0].hypot(r.v_ned[1]);
+        let speed = r.v_ned_mps[0].hypot(r.v_ned_mps[1]);
         if self.gim.due(t) {
             self.out
                 .send(&MavMessage::AUTOPILOT_STATE_FOR_GIMBAL_DEVICE(
@@ -493,9 +358,9 @@ impl Bridge {
                         time_boot_us: (t * 1e6).round() as u64,
                         q: qf,
                         q_estimated_delay_us: delay_us,
-                        vx: r.v_ned[0] as f32,
-                        vy: r.v_ned[1] as f32,
-                        vz: r.v_ned[2] as f32,
+                        vx: r.v_ned_mps[0] as f32,
+                        vy: r.v_ned_mps[1] as f32,
+                        vz: r.v_ned_mps[2] as f32,
                         v_estimated_delay_us: delay_us,
                         feed_forward_angular_velocity_z: yaw_rate as f32,
                         estimator_status: estimator_flags(r, self.max_heading_sigma_deg),
@@ -520,14 +385,17 @@ impl Bridge {
                     lon: (r.lon_deg * 1e7).round() as i32,
                     alt: (r.alt_m * 1e3).round() as i32,
                     relative_alt: ((r.alt_m - self.alt0) * 1e3).round() as i32,
-                    vx: clamp16(r.v_ned[0] * 100.0),
-                    vy: clamp16(r.v_ned[1] * 100.0),
-                    vz: clamp16(r.v_ned[2] * 100.0),
+                    vx: clamp16(r.v_ned_mps[0] * 100.0),
+                    vy: clamp16(r.v_ned_mps[1] * 100.0),
+                    vz: clamp16(r.v_ned_mps[2] * 100.0),
                     hdg: hdg_cdeg,
                 }))?;
         }
         if self.gps.due(t) {
-            let course = r.v_ned[1].atan2(r.v_ned[0]).to_degrees().rem_euclid(360.0);
+            let course = r.v_ned_mps[1]
+                .atan2(r.v_ned_mps[0])
+                .to_degrees()
+                .rem_euclid(360.0);
             let mm = |x: f64| (x * 1e3).round().clamp(0.0, u32::MAX as f64) as u32;
             self.out.send(&MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                 time_usec: (t * 1e6).round() as u64,
@@ -547,8 +415,8 @@ impl Bridge {
                 alt_ellipsoid: (r.alt_m * 1e3).round() as i32,
                 h_acc: mm(r.std_ned_m[0].hypot(r.std_ned_m[1])),
                 v_acc: mm(r.std_ned_m[2]),
-                vel_acc: mm(r.std_v_ned[0].hypot(r.std_v_ned[1])),
-                hdg_acc: (r.std_yaw_deg * 1e5).round().clamp(0.0, u32::MAX as f64) as u32,
+                vel_acc: mm(r.std_v_ned_mps[0].hypot(r.std_v_ned_mps[1])),
+                hdg_acc: (r.std_rpy_deg[2] * 1e5).round().clamp(0.0, u32::MAX as f64) as u32,
                 yaw: 0,
             }))?;
         }
@@ -561,7 +429,19 @@ fn run(a: Args) -> Result<(), String> {
     if let Some(node) = a.node.clone() {
         return run_live(&a, &node);
     }
-    let (rows, bad) = read_rows(&a.from_solution)?;
+    let (rows, bad) = read_solution_csv(
+        &a.from_solution,
+        &[
+            "std_n_m",
+            "std_e_m",
+            "std_d_m",
+            "std_vn_mps",
+            "std_ve_mps",
+            "std_vd_mps",
+            "std_yaw_deg",
+            "mode",
+        ],
+    )?;
     if rows.is_empty() {
         return Err(format!("{}: no usable rows", a.from_solution));
     }
@@ -584,30 +464,6 @@ fn run(a: Args) -> Result<(), String> {
         bridge.out.sent
     );
     Ok(())
-}
-
-/// A wire pose as a row: the time line is the node host's CLOCK_MONOTONIC (continuous before GPS
-/// time is known and across week rollovers).
-fn row_of_pose(p: &navfuse_proto::Pose) -> Row {
-    use navfuse_proto::Mode as M;
-    let f = |x: [f32; 3]| x.map(f64::from);
-    Row {
-        t_s: p.t_host_ns as f64 * 1e-9,
-        lat_deg: p.lat_deg,
-        lon_deg: p.lon_deg,
-        alt_m: p.alt_m,
-        v_ned: f(p.vel_ned_mps),
-        rpy_deg: f(p.euler_rad).map(f64::to_degrees),
-        std_ned_m: f(p.std_pos_ned_m),
-        std_v_ned: f(p.std_vel_ned_mps),
-        std_yaw_deg: f64::from(p.std_euler_rad[2]).to_degrees(),
-        mode: match p.mode {
-            M::Align => Mode::Align,
-            M::Nav => Mode::Nav,
-            M::Coast => Mode::Coast,
-            M::Degraded => Mode::Degraded,
-        },
-    }
 }
 
 /// Age of a pose stamped `t_host_unix_ns` now, clamped to the field's range [µs].
@@ -645,7 +501,7 @@ fn zenoh_config(file: Option<&str>, connect: &[String]) -> Result<zenoh::Config,
 /// decode is reported (once per kind of error) and skipped; so is one with a non-finite value or not
 /// newer than the last.
 fn run_live(a: &Args, node: &str) -> Result<(), String> {
-    use navfuse_proto::{Pose, Versioned, keys};
+    use navfuse_proto::keys;
     let cfg = zenoh_config(a.zenoh_config.as_deref(), &a.connect)?;
     let mut bridge = Bridge::new(a)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -663,8 +519,7 @@ fn run_live(a: &Args, node: &str) -> Result<(), String> {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .map_err(|e| format!("signal: {e}"))?;
         eprintln!("navfuse-mavlink: following {}", keys::pose(node));
-        let (mut n, mut bad, mut last_t) = (0u64, 0u64, f64::NEG_INFINITY);
-        let mut last_err = String::new();
+        let (mut n, mut filter) = (0u64, PoseFilter::default());
         loop {
             let sample = tokio::select! {
                 s = sub.recv_async() => match s {
@@ -674,31 +529,15 @@ fn run_live(a: &Args, node: &str) -> Result<(), String> {
                 _ = tokio::signal::ctrl_c() => break,
                 _ = term.recv() => break,
             };
-            let pose = match Pose::decode(&sample.payload().to_bytes()) {
-                Ok(p) => p,
-                Err(e) => {
-                    bad += 1;
-                    let msg = e.to_string();
-                    if msg != last_err {
+            let (pose, r) = match filter.accept(&sample.payload().to_bytes()) {
+                Ok(x) => x,
+                Err(reason) => {
+                    if let Some(msg) = reason {
                         eprintln!("navfuse-mavlink: {}: {msg} (skipped)", sample.key_expr());
-                        last_err = msg;
                     }
                     continue;
                 }
             };
-            let r = row_of_pose(&pose);
-            // Also refuses a NaN time (t_host_ns is an integer, but a corrupt pose may still
-            // decode).
-            let finite = [r.lat_deg, r.lon_deg, r.alt_m]
-                .iter()
-                .chain(&r.rpy_deg)
-                .chain(&r.v_ned)
-                .all(|x| x.is_finite());
-            if !finite || r.t_s.partial_cmp(&last_t) != Some(std::cmp::Ordering::Greater) {
-                bad += 1;
-                continue;
-            }
-            last_t = r.t_s;
             bridge.push(&r, age_us(pose.t_host_unix_ns))?;
             n += 1;
             if count > 0 && n >= count {
@@ -706,8 +545,8 @@ fn run_live(a: &Args, node: &str) -> Result<(), String> {
             }
         }
         eprintln!(
-            "navfuse-mavlink: {n} poses ({bad} skipped), {} messages sent",
-            bridge.out.sent
+            "navfuse-mavlink: {n} poses ({} skipped), {} messages sent",
+            filter.skipped, bridge.out.sent
         );
         Ok::<(), String>(())
     })
@@ -726,21 +565,6 @@ fn main() {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_quaternion_of_known_angles_rotates_body_axes_into_ned() {
-        // Yaw 90°: the body x (forward) axis points east.
-        let q = quat_from_euler(0.0, 0.0, std::f64::consts::FRAC_PI_2);
-        let v = quat_mul(
-            &quat_mul(&q, &[0.0, 1.0, 0.0, 0.0]),
-            &[q[0], -q[1], -q[2], -q[3]],
-        );
-        assert!((v[1]).abs() < 1e-12 && (v[2] - 1.0).abs() < 1e-12, "{v:?}");
-        // A 0.1 rad/s yaw over 1 s is a body rate about z.
-        let q1 = quat_from_euler(0.0, 0.0, std::f64::consts::FRAC_PI_2 + 0.1);
-        let w = body_rate(&q, &q1, 1.0);
-        assert!((w[2] - 0.1).abs() < 1e-12 && w[0].abs() < 1e-12, "{w:?}");
-    }
 
     #[test]
     fn schedules_hold_their_rate_on_any_solution_rate() {
