@@ -1,4 +1,5 @@
-//! navfuse → Foxglove: a solution CSV (the layout of ../shared/FORMATS.md) as an MCAP file with
+//! navfuse → Foxglove: a solution CSV (the layout of ../shared/FORMATS.md), or a live node's topics
+//! (`--node`, see `live.rs`), as an MCAP file with
 //! Foxglove's well-known schemas (JSON encoding), so that Foxglove opens a flight with no custom code.
 //!
 //! Channels:
@@ -21,32 +22,18 @@
 //! `log_time` and the `timestamp` are the row's `t_s` (the solution's time base: GPS seconds of week
 //! for GNSS-timed logs).
 
+mod live;
+mod schemas;
+
 use mcap::records::MessageHeader;
 use navfuse_proto::frames::{enu_flu, quat_from_euler};
+use schemas::{PoseChannels, pose_messages, schema};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter};
 
-const USAGE: &str =
-    "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]";
-
-fn schema(props: Value) -> Vec<u8> {
-    let mut s = json!({"type": "object", "properties": props});
-    s["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
-    serde_json::to_vec(&s).unwrap_or_default()
-}
-
-fn time_schema() -> Value {
-    json!({"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}})
-}
-
-fn vec3() -> Value {
-    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}})
-}
-
-fn quat() -> Value {
-    json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}})
-}
+const USAGE: &str = "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]\n       \
+navfuse-export --node NAME [--connect ENDPOINT]… [--zenoh-config FILE] [--count N] --mcap OUT.mcap";
 
 /// A CSV row as a JSON object: numbers where a field parses as a finite number, text otherwise
 /// (`mode`), null where empty.
@@ -202,38 +189,7 @@ fn run(
     let file = std::fs::File::create(out).map_err(|e| format!("cannot create {out}: {e}"))?;
     let mut w = mcap::Writer::new(BufWriter::new(file)).map_err(|e| format!("{out}: {e}"))?;
     let e = |x: mcap::McapError| format!("{out}: {x}");
-    let loc_s = w
-        .add_schema(
-            "foxglove.LocationFix",
-            "jsonschema",
-            &schema(json!({
-                "timestamp": time_schema(), "frame_id": {"type": "string"},
-                "latitude": {"type": "number"}, "longitude": {"type": "number"}, "altitude": {"type": "number"},
-                "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
-                "position_covariance_type": {"type": "integer"}
-            })),
-        )
-        .map_err(e)?;
-    let pose_s = w
-        .add_schema(
-            "foxglove.PoseInFrame",
-            "jsonschema",
-            &schema(json!({
-                "timestamp": time_schema(), "frame_id": {"type": "string"},
-                "pose": {"type": "object", "properties": {"position": vec3(), "orientation": quat()}}
-            })),
-        )
-        .map_err(e)?;
-    let tf_s = w
-        .add_schema(
-            "foxglove.FrameTransform",
-            "jsonschema",
-            &schema(json!({
-                "timestamp": time_schema(), "parent_frame_id": {"type": "string"},
-                "child_frame_id": {"type": "string"}, "translation": vec3(), "rotation": quat()
-            })),
-        )
-        .map_err(e)?;
+    let pc = PoseChannels::add(&mut w).map_err(e)?;
     let props: serde_json::Map<String, Value> = cols
         .iter()
         .map(|c| {
@@ -250,11 +206,9 @@ fn run(
         .map_err(e)?;
     let md = BTreeMap::new();
     let ch = [
-        w.add_channel(loc_s, "/navfuse/location", "json", &md)
-            .map_err(e)?,
-        w.add_channel(pose_s, "/navfuse/pose", "json", &md)
-            .map_err(e)?,
-        w.add_channel(tf_s, "/tf", "json", &md).map_err(e)?,
+        pc.location,
+        pc.pose,
+        pc.tf,
         w.add_channel(sol_s, "/navfuse/solution", "json", &md)
             .map_err(e)?,
     ];
@@ -277,27 +231,14 @@ fn run(
         let (t, lat, lon, alt) = (v[0], v[1], v[2], v[3]);
         let deg = std::f64::consts::PI / 180.0;
         let q = enu_flu(&quat_from_euler(v[4] * deg, v[5] * deg, v[6] * deg));
-        let o = *origin.get_or_insert([lat, lon, alt]);
-        // East, north, up from the first row (a local tangent plane; 6 378 137 m sphere, enough for
-        // a map view; the LocationFix carries the exact geodetic position).
-        let r = 6_378_137.0;
-        let east = (lon - o[1]) * deg * r * (o[0] * deg).cos();
-        let north = (lat - o[0]) * deg * r;
-        let up = alt - o[2];
-        let ts = stamp(t);
-        let (sn, se, sd) = (v[7], v[8], v[9]);
-        let msgs = [
-            json!({"timestamp": ts, "frame_id": "base_link", "latitude": lat, "longitude": lon, "altitude": alt,
-                   "position_covariance": [se * se, 0.0, 0.0, 0.0, sn * sn, 0.0, 0.0, 0.0, sd * sd],
-                   "position_covariance_type": 2}),
-            json!({"timestamp": ts, "frame_id": "map", "pose": {
-                "position": {"x": east, "y": north, "z": up},
-                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}}),
-            json!({"timestamp": ts, "parent_frame_id": "map", "child_frame_id": "base_link",
-                   "translation": {"x": east, "y": north, "z": up},
-                   "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}),
-            row_json(&cols, &f),
-        ];
+        let [loc, pose, tf] = pose_messages(
+            &stamp(t),
+            [lat, lon, alt],
+            q,
+            [v[7], v[8], v[9]],
+            &mut origin,
+        );
+        let msgs = [loc, pose, tf, row_json(&cols, &f)];
         let t_ns = (t * 1e9).round() as u64;
         for (c, m) in ch.iter().zip(&msgs) {
             let data = serde_json::to_vec(m).map_err(|x| x.to_string())?;
@@ -324,7 +265,7 @@ fn run(
         let c = w.add_channel(s, topic, "json", &md).map_err(e)?;
         let fc = if fix {
             Some(
-                w.add_channel(loc_s, "/navfuse/gnss/fix", "json", &md)
+                w.add_channel(pc.loc_schema, "/navfuse/gnss/fix", "json", &md)
                     .map_err(e)?,
             )
         } else {
@@ -345,17 +286,45 @@ fn main() {
             .and_then(|i| args.get(i + 1))
             .cloned()
     };
-    let (Some(sol), Some(out)) = (get("--solution"), get("--mcap")) else {
+    let Some(out) = get("--mcap") else {
         eprintln!("{USAGE}");
         std::process::exit(2);
     };
-    match run(
-        &sol,
-        &out,
-        get("--imu").as_deref(),
-        get("--gnss").as_deref(),
-    ) {
-        Ok((rows, bad)) => eprintln!("navfuse-export: {rows} rows ({bad} skipped) → {out}"),
+    let r = match (get("--solution"), get("--node")) {
+        (Some(sol), None) => run(
+            &sol,
+            &out,
+            get("--imu").as_deref(),
+            get("--gnss").as_deref(),
+        )
+        .map(|(rows, bad)| format!("{rows} rows ({bad} skipped) → {out}")),
+        (None, Some(node)) => {
+            let connect = args
+                .windows(2)
+                .filter(|p| p[0] == "--connect")
+                .map(|p| p[1].clone())
+                .collect();
+            match get("--count").map(|c| c.parse::<u64>()) {
+                Some(Err(_)) => Err(format!("--count: not a count\n{USAGE}")),
+                count => live::run(&live::LiveArgs {
+                    node,
+                    connect,
+                    zenoh_config: get("--zenoh-config"),
+                    count: count.and_then(Result::ok).unwrap_or(0),
+                    out: out.clone(),
+                })
+                .map(|c| {
+                    format!(
+                        "{} poses, {} health reports, {} headings ({} skipped) → {out}",
+                        c.poses, c.health, c.heading, c.skipped
+                    )
+                }),
+            }
+        }
+        _ => Err(format!("give --solution FILE or --node NAME\n{USAGE}")),
+    };
+    match r {
+        Ok(m) => eprintln!("navfuse-export: {m}"),
         Err(e) => {
             eprintln!("navfuse-export: {e}");
             std::process::exit(2);
