@@ -43,14 +43,16 @@ fn write_logs(dir: &Path, f: &SimulatedFlight) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs `navfuse replay --json` in a child process and returns (wall s, samples/s, peak RSS KiB).
-fn child_replay(dir: &Path) -> anyhow::Result<(f64, f64, u64)> {
+/// Runs `navfuse replay --json` (with `extra` arguments) in a child process and returns (wall s,
+/// samples/s, peak RSS KiB).
+fn child_replay(dir: &Path, extra: &[&std::ffi::OsStr]) -> anyhow::Result<(f64, f64, u64)> {
     let exe = std::env::current_exe()?;
     let out = std::process::Command::new(exe)
         .args(["replay", "--json", "--imu"])
         .arg(dir.join("imu.csv"))
         .arg("--gnss")
         .arg(dir.join("gnss.csv"))
+        .args(extra)
         .output()?;
     if !out.status.success() {
         anyhow::bail!(
@@ -82,6 +84,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     calib.calib.time_offset = true;
     calib.calib.lever_arm = true;
     let t0 = f.traj.truth[0].t_s;
+    let mut engine_given = f64::NAN;
     for (label, cfg) in [
         ("heading given", &given),
         ("heading unknown", &unknown),
@@ -97,6 +100,9 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
             rates.push(sum.engine.imu_samples as f64 / wall);
         }
         let m = median(rates.clone());
+        if label == "heading given" {
+            engine_given = m;
+        }
         println!(
             "  engine, {label:<16}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
             m,
@@ -114,7 +120,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     let mut csv = Vec::new();
     let mut rss1 = 0;
     for _ in 0..repeat {
-        let (_, r, rss) = child_replay(&dir)?;
+        let (_, r, rss) = child_replay(&dir, &[])?;
         csv.push(r);
         rss1 = rss1.max(rss);
     }
@@ -123,6 +129,35 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         median(csv.clone()),
         1e6 / median(csv)
     );
+    // End to end as a user runs it: the flight's config with the true initial heading, the solution
+    // CSV written at every IMU sample.
+    let yaw_deg = f.traj.truth[0].euler.z.to_degrees();
+    let cfg_path = dir.join("given.toml");
+    std::fs::write(
+        &cfg_path,
+        toml::to_string_pretty(&super::sim_cmd::config_for(&sc, Some(yaw_deg))?)?,
+    )?;
+    let sol_path = dir.join("solution.csv");
+    let mut out_rates = Vec::new();
+    for _ in 0..repeat {
+        let (_, r, _) = child_replay(
+            &dir,
+            &[
+                "--config".as_ref(),
+                cfg_path.as_os_str(),
+                "--out".as_ref(),
+                sol_path.as_os_str(),
+            ],
+        )?;
+        out_rates.push(r);
+    }
+    let m = median(out_rates);
+    println!(
+        "  replay from CSV (heading given), solution CSV at every sample: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone (heading given, {:.3} µs)",
+        1e6 / m,
+        engine_given / m,
+        1e6 / engine_given
+    );
     drop(f);
     let (_, f4) = bench_flight(4.0 * seconds, 200.0)?;
     let dir4 = dir.join("x4");
@@ -130,7 +165,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     write_logs(&dir4, &f4)?;
     let n4 = f4.imu.len();
     drop(f4);
-    let (_, _, rss4) = child_replay(&dir4)?;
+    let (_, _, rss4) = child_replay(&dir4, &[])?;
     println!(
         "  peak memory of `navfuse replay`: {} KiB for {:.0} s, {} KiB for {:.0} s ({} samples): ratio {:.2}",
         rss1,

@@ -35,7 +35,7 @@ fn imu_override(sc: &mut Scenario, imu: Option<&str>) -> anyhow::Result<()> {
 }
 
 /// The replay configuration that matches a simulated flight.
-fn config_for(sc: &Scenario, yaw_deg: Option<f64>) -> anyhow::Result<Config> {
+pub(super) fn config_for(sc: &Scenario, yaw_deg: Option<f64>) -> anyhow::Result<Config> {
     let mut c = Config {
         imu: Some(match sc.imu_error_model()? {
             ImuErrorModel::Physical(spec) => ImuSpecConfig::from_spec(&spec),

@@ -21,27 +21,74 @@ pub fn push_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
         out.extend_from_slice(s.as_bytes());
         return;
     }
-    let n = scaled.round();
     // −0.0 and values that round to zero keep `std`'s sign: "-0.000" for negative ones.
-    if n < 0.0 || (n == 0.0 && x.is_sign_negative()) {
+    if x.is_sign_negative() {
         out.push(b'-');
     }
-    let mut v = n.abs() as u64;
-    let mut buf = [0u8; 24];
+    // |scaled| rounded half away from zero without a libm call: below 2^53 the truncation is exact
+    // and so is the fraction a − t (Sterbenz), so this is `round` to the bit.
+    let a = scaled.abs();
+    let t = a as u64;
+    let v = t + u64::from(a - t as f64 >= 0.5);
+    // Right to left into one buffer, two digits per division (the table holds "00" … "99"):
+    // exactly d fraction digits, the point, then the integer part (at least one digit).
+    let mut buf = [0u8; 32];
     let mut i = buf.len();
-    let mut digits = 0;
-    while v > 0 || digits <= d {
-        if digits == d && d > 0 {
-            i -= 1;
-            buf[i] = b'.';
-        }
+    let (mut int, mut frac) = (v / POW10_U[d], v % POW10_U[d]);
+    let mut k = d;
+    while k >= 2 {
+        let r = (frac % 100) as usize * 2;
+        frac /= 100;
+        i -= 2;
+        buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
+        k -= 2;
+    }
+    if k == 1 {
         i -= 1;
-        buf[i] = b'0' + (v % 10) as u8;
-        v /= 10;
-        digits += 1;
+        buf[i] = b'0' + frac as u8;
+    }
+    if d > 0 {
+        i -= 1;
+        buf[i] = b'.';
+    }
+    while int >= 100 {
+        let r = (int % 100) as usize * 2;
+        int /= 100;
+        i -= 2;
+        buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
+    }
+    if int >= 10 {
+        let r = int as usize * 2;
+        i -= 2;
+        buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
+    } else {
+        i -= 1;
+        buf[i] = b'0' + int as u8;
     }
     out.extend_from_slice(&buf[i..]);
 }
+
+const POW10_U: [u64; 13] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+    1_000_000_000,
+    10_000_000_000,
+    100_000_000_000,
+    1_000_000_000_000,
+];
+
+const DIGIT_PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819\
+2021222324252627282930313233343536373839\
+4041424344454647484950515253545556575859\
+6061626364656667686970717273747576777879\
+8081828384858687888990919293949596979899";
 
 #[cfg(test)]
 mod tests {
