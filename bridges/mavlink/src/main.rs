@@ -211,7 +211,12 @@ fn estimator_flags(r: &Row, max_sigma_deg: f64) -> EstimatorStatusFlags {
 }
 
 struct Out {
-    udp: Option<(UdpSocket, String)>,
+    /// The socket and the destination, resolved once at start (a host name is not looked up per frame).
+    udp: Option<(UdpSocket, std::net::SocketAddr)>,
+    /// Datagrams the network refused (no route, interface down): counted, reported once per kind of
+    /// error, and the bridge goes on — a network hiccup must not stop the gimbal's feed for good.
+    udp_errors: u64,
+    udp_last_error: Option<std::io::ErrorKind>,
     serial: Option<std::fs::File>,
     seq: u8,
     header: MavHeader,
@@ -230,8 +235,17 @@ impl Out {
         mavlink::write_versioned_msg(&mut self.buf, MavlinkVersion::V2, h, m)
             .map_err(|e| format!("encoding: {e}"))?;
         if let Some((s, to)) = &self.udp {
-            s.send_to(&self.buf, to.as_str())
-                .map_err(|e| format!("UDP to {to}: {e}"))?;
+            if let Err(e) = s.send_to(&self.buf, to) {
+                self.udp_errors += 1;
+                if self.udp_last_error != Some(e.kind()) {
+                    eprintln!(
+                        "navfuse-mavlink: UDP to {to}: {e} (frames are dropped until it clears)"
+                    );
+                    self.udp_last_error = Some(e.kind());
+                }
+            } else {
+                self.udp_last_error = None;
+            }
         }
         if let Some(f) = self.serial.as_mut() {
             f.write_all(&self.buf).map_err(|e| format!("serial: {e}"))?;
@@ -261,8 +275,19 @@ impl Bridge {
     fn new(a: &Args) -> Result<Bridge, String> {
         let udp = match &a.udp {
             Some(to) => {
-                let s = UdpSocket::bind("0.0.0.0:0").map_err(|e| format!("UDP socket: {e}"))?;
-                Some((s, to.clone()))
+                use std::net::ToSocketAddrs;
+                let addr = to
+                    .to_socket_addrs()
+                    .map_err(|e| format!("--udp {to}: {e}"))?
+                    .next()
+                    .ok_or_else(|| format!("--udp {to}: no address"))?;
+                let bind = if addr.is_ipv4() {
+                    "0.0.0.0:0"
+                } else {
+                    "[::]:0"
+                };
+                let s = UdpSocket::bind(bind).map_err(|e| format!("UDP socket: {e}"))?;
+                Some((s, addr))
             }
             None => None,
         };
@@ -278,6 +303,8 @@ impl Bridge {
         Ok(Bridge {
             out: Out {
                 udp,
+                udp_errors: 0,
+                udp_last_error: None,
                 serial,
                 seq: 0,
                 header: MavHeader {
@@ -458,10 +485,11 @@ fn run(a: Args) -> Result<(), String> {
         bridge.push(r, 0)?;
     }
     eprintln!(
-        "navfuse-mavlink: {} rows ({} skipped), {} messages sent",
+        "navfuse-mavlink: {} rows ({} skipped), {} messages sent ({} UDP datagrams refused)",
         rows.len(),
         bad,
-        bridge.out.sent
+        bridge.out.sent,
+        bridge.out.udp_errors
     );
     Ok(())
 }
@@ -545,8 +573,8 @@ fn run_live(a: &Args, node: &str) -> Result<(), String> {
             }
         }
         eprintln!(
-            "navfuse-mavlink: {n} poses ({} skipped), {} messages sent",
-            filter.skipped, bridge.out.sent
+            "navfuse-mavlink: {n} poses ({} skipped), {} messages sent ({} UDP datagrams refused)",
+            filter.skipped, bridge.out.sent, bridge.out.udp_errors
         );
         Ok::<(), String>(())
     })
