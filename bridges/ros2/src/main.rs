@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 const USAGE: &str = "usage: navfuse-ros2 (--from-solution FILE [--realtime] [--wait-subscriber-s S] \
 | --node NAME [--count N]) [--connect ENDPOINT]… [--zenoh-config FILE] [--domain N] [--namespace NS] \
 [--node-name NAME] [--world-frame F] [--base-frame F] [--origin LAT,LON,H] [--distro jazzy|humble] \
-[--rate HZ] [--stamp-offset-s S]";
+[--rate HZ] [--gps-week W] [--stamp-offset-s S]";
 
 struct Args {
     from_solution: Option<String>,
@@ -36,6 +36,8 @@ struct Args {
     realtime: bool,
     wait_subscriber_s: f64,
     stamp_offset_s: f64,
+    /// A file's `t_s` are GPS seconds of this week: stamps in UNIX time (UTC).
+    gps_week: Option<u16>,
     count: u64,
 }
 
@@ -64,6 +66,7 @@ fn parse_args() -> Result<Args, String> {
         realtime: false,
         wait_subscriber_s: 2.0,
         stamp_offset_s: 0.0,
+        gps_week: None,
         count: 0,
     };
     let mut it = std::env::args().skip(1);
@@ -123,6 +126,12 @@ fn parse_args() -> Result<Args, String> {
             "--rate" => a.rate_hz = num(&v)?.max(0.0),
             "--wait-subscriber-s" => a.wait_subscriber_s = num(&v)?.max(0.0),
             "--stamp-offset-s" => a.stamp_offset_s = num(&v)?,
+            "--gps-week" => {
+                a.gps_week = Some(
+                    v.parse()
+                        .map_err(|_| format!("--gps-week {v}: a GPS week number (0–65535)"))?,
+                )
+            }
             "--count" => a.count = v.parse().map_err(|_| format!("--count {v}: not a count"))?,
             _ => return Err(format!("unknown option {k}\n{USAGE}")),
         }
@@ -363,6 +372,16 @@ async fn run(a: Args) -> Result<(), String> {
     result
 }
 
+/// The ROS time of a file's row: its `t_s` (plus the offset) as seconds, or, given the GPS week, the
+/// UTC instant of GPS time (week, `t_s`): TAI − 37 s (the TAI − UTC of every date since 2017).
+fn file_stamp_ns(t_s: f64, gps_week: Option<u16>, offset_s: f64) -> i64 {
+    let offset_ns = (offset_s * 1e9).round() as i64;
+    match gps_week {
+        Some(w) => navfuse_proto::tai_ns_of_gps(w, t_s) as i64 - 37_000_000_000 + offset_ns,
+        None => ((t_s + offset_s) * 1e9).round() as i64,
+    }
+}
+
 /// Re-sends a solution file. Nothing is dropped: a slow subscriber slows the replay down.
 async fn run_file(
     session: &zenoh::Session,
@@ -387,7 +406,7 @@ async fn run_file(
                 tokio::time::sleep(w).await;
             }
         }
-        let stamp = ((r.t_s + a.stamp_offset_s) * 1e9).round() as i64;
+        let stamp = file_stamp_ns(r.t_s, a.gps_week, a.stamp_offset_s);
         published += u64::from(bridge.push(r, stamp).await?);
     }
     // Let the last samples leave before the tokens go (a subscriber sees the node vanish).
@@ -461,5 +480,20 @@ fn main() {
     if let Err(e) = r {
         eprintln!("navfuse-ros2: {e}");
         std::process::exit(2);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::file_stamp_ns;
+
+    #[test]
+    fn gps_week_seconds_become_utc() {
+        // GPS week 2400 starts 2026-01-04 00:00:00 GPS = 2026-01-03 23:59:42 UTC (18 leap seconds):
+        // 315 964 800 + 2400 · 604 800 − 18 s after the UNIX epoch.
+        let want = (315_964_800i64 + 2400 * 604_800 - 18) * 1_000_000_000;
+        assert_eq!(file_stamp_ns(0.0, Some(2400), 0.0), want);
+        assert_eq!(file_stamp_ns(1.5, Some(2400), 0.0), want + 1_500_000_000);
+        assert_eq!(file_stamp_ns(2.25, None, -1.0), 1_250_000_000);
     }
 }
