@@ -182,8 +182,9 @@ struct Topic {
     publisher: zenoh::pubsub::Publisher<'static>,
     _token: zenoh::liveliness::LivelinessToken,
     gid: [u8; 16],
+    /// The last sample's sequence number (from 1), so also the samples put: a failed put ends the
+    /// bridge.
     seq: i64,
-    sent: u64,
     fq_name: String,
 }
 
@@ -196,7 +197,6 @@ impl Topic {
             .attachment(att.to_vec())
             .await
             .map_err(|e| format!("{}: {e}", self.fq_name))?;
-        self.sent += 1;
         Ok(())
     }
 }
@@ -263,7 +263,6 @@ impl Bridge {
                 _token: tok,
                 gid: gid_of(&token),
                 seq: 0,
-                sent: 0,
                 fq_name,
             })
         };
@@ -345,7 +344,7 @@ impl Bridge {
     fn summary(&self) -> String {
         self.topics()
             .iter()
-            .map(|t| format!("{} {}", t.fq_name, t.sent))
+            .map(|t| format!("{} {}", t.fq_name, t.seq))
             .collect::<Vec<_>>()
             .join(", ")
     }
@@ -375,9 +374,11 @@ async fn run(a: Args) -> Result<(), String> {
 /// The ROS time of a file's row: its `t_s` (plus the offset) as seconds, or, given the GPS week, the
 /// UTC instant of GPS time (week, `t_s`): TAI − 37 s (the TAI − UTC of every date since 2017).
 fn file_stamp_ns(t_s: f64, gps_week: Option<u16>, offset_s: f64) -> i64 {
-    let offset_ns = (offset_s * 1e9).round() as i64;
     match gps_week {
-        Some(w) => navfuse_proto::tai_ns_of_gps(w, t_s) as i64 - 37_000_000_000 + offset_ns,
+        Some(w) => {
+            navfuse_proto::tai_ns_of_gps(w, t_s) as i64 - 37_000_000_000
+                + (offset_s * 1e9).round() as i64
+        }
         None => ((t_s + offset_s) * 1e9).round() as i64,
     }
 }
