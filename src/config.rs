@@ -409,6 +409,38 @@ impl Default for ZuptSection {
     }
 }
 
+/// A wheeled vehicle's non-holonomic constraint (src/nav/engine/updates.rs): on for cars and other
+/// vehicles that roll without slipping sideways, never for aircraft.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NhcSection {
+    pub enabled: bool,
+    /// The point that does not slip (middle of the rear axle), body frame from the IMU [m].
+    pub point_b_m: [f64; 3],
+    /// σ of the sideways and the vertical velocity there [m/s].
+    pub std_lateral_mps: f64,
+    pub std_vertical_mps: f64,
+    /// How far off `point_b_m` may be [m]: the σ grows by the body rate times this.
+    pub point_uncertainty_m: f64,
+    pub period_s: f64,
+    pub min_speed_mps: f64,
+}
+
+impl Default for NhcSection {
+    fn default() -> Self {
+        let d = crate::nav::engine::NhcConfig::default();
+        NhcSection {
+            enabled: d.enabled,
+            point_b_m: d.point_b_m.into(),
+            std_lateral_mps: d.std_mps[0],
+            std_vertical_mps: d.std_mps[1],
+            point_uncertainty_m: d.point_uncertainty_m,
+            period_s: d.period_s,
+            min_speed_mps: d.min_speed_mps,
+        }
+    }
+}
+
 /// Keeping the filter honest under a wrong IMU model (src/nav/adapt.rs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -477,6 +509,7 @@ pub struct Config {
     pub init: InitSection,
     pub align: AlignSection,
     pub zupt: ZuptSection,
+    pub nhc: NhcSection,
     pub adapt: AdaptSection,
     pub output: OutputSection,
 }
@@ -685,6 +718,24 @@ impl Config {
             max_gyro_radps: positive("zupt.max_gyro_dps", z.max_gyro_dps)?.to_radians(),
             std_mps: positive("zupt.std_mps", z.std_mps)?,
             period_s: positive("zupt.period_s", z.period_s)?,
+        };
+        let n = &self.nhc;
+        if !(n.point_uncertainty_m >= 0.0 && n.point_uncertainty_m.is_finite()) {
+            return invalid("nhc.point_uncertainty_m must be ≥ 0");
+        }
+        if !(n.min_speed_mps >= 0.0 && n.min_speed_mps.is_finite()) {
+            return invalid("nhc.min_speed_mps must be ≥ 0");
+        }
+        e.nhc = crate::nav::engine::NhcConfig {
+            enabled: n.enabled,
+            point_b_m: finite3("nhc.point_b_m", &n.point_b_m)?,
+            std_mps: [
+                positive("nhc.std_lateral_mps", n.std_lateral_mps)?,
+                positive("nhc.std_vertical_mps", n.std_vertical_mps)?,
+            ],
+            point_uncertainty_m: n.point_uncertainty_m,
+            period_s: positive("nhc.period_s", n.period_s)?,
+            min_speed_mps: n.min_speed_mps,
         };
         Ok(e)
     }

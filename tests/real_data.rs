@@ -46,9 +46,18 @@ fn run(name: &str, outages: Option<&str>) -> Run {
 
 /// Replays flight `name` with the config file `cfg_rel` (relative to the repository).
 fn run_with(name: &str, cfg_rel: &str, outages: Option<&str>) -> Run {
-    let d = flight_dir(name);
     let cfg_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg_rel);
-    let cfg = Config::load(&cfg_path).unwrap();
+    run_config(name, Config::load(&cfg_path).unwrap(), outages, None)
+}
+
+/// Replays flight `name` with a configuration, scored at the IMU or at `point_b` (the antenna).
+fn run_config(
+    name: &str,
+    cfg: Config,
+    outages: Option<&str>,
+    point_b: Option<nalgebra::Vector3<f64>>,
+) -> Run {
+    let d = flight_dir(name);
     let mut opts = cfg.replay_options().unwrap();
     if let Some(plan) = outages {
         let plan = OutagePlan::parse(plan).unwrap();
@@ -91,7 +100,7 @@ fn run_with(name: &str, cfg_rel: &str, outages: Option<&str>) -> Run {
         GnssLogReader::new(open(d.join("gnss.csv"))).unwrap(),
         &opts,
         |s, reps| {
-            let e = Estimate::from(s);
+            let e = Estimate::at_point(s, point_b.as_ref());
             cmp.push(&e);
             if let Some(o) = scorer.as_mut() {
                 o.push(&e, reps);
@@ -370,6 +379,100 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
         assert!(r.course.epochs > 800);
         assert!(r.course.median_abs_deg < med_lim, "{cfg}");
         assert!(r.course.p95_abs_deg < p95_lim, "{cfg}");
+    }
+}
+
+#[test]
+fn the_installer_config_s_sigma_is_consistent_when_scored_at_the_antenna_the_reference_describes() {
+    // The reference is the receiver's RTK solution: the antenna's point, 5 cm from the IMU. Scored at
+    // the IMU, the 5 cm show as errors against the RTK's 1 cm σ (measured: 58.2 % / 64.5 % of the
+    // epochs within 3σ north / east); at the antenna 99.77 % / 99.04 %.
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(DRIVE_USER_CONFIGS[0]);
+    let cfg = Config::load(&path).unwrap();
+    let lever = nalgebra::Vector3::from(cfg.gnss.lever_arm_b_m);
+    let outages = Some("period=60,length=15,speed=3");
+    let imu = run_config("rtklibexplorer-drive-0708", cfg.clone(), outages, None).errors;
+    let ant = run_config("rtklibexplorer-drive-0708", cfg, outages, Some(lever)).errors;
+    let (n_i, e_i) = (
+        imu.within_3sigma_north.fraction,
+        imu.within_3sigma_east.fraction,
+    );
+    let (n_a, e_a) = (
+        ant.within_3sigma_north.fraction,
+        ant.within_3sigma_east.fraction,
+    );
+    println!(
+        "within 3σ north / east: at the IMU {:.2} % / {:.2} %, at the antenna {:.2} % / {:.2} %",
+        100.0 * n_i,
+        100.0 * e_i,
+        100.0 * n_a,
+        100.0 * e_a
+    );
+    assert!(n_a > 0.994 && e_a > 0.985, "{n_a} {e_a}");
+    assert!(n_i < 0.7 && e_i < 0.75, "{n_i} {e_i}");
+}
+
+#[test]
+fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
+    // The same user configurations and the hand-made one, with the one thing every installer of a
+    // car knows: it rolls without slipping (`[nhc] enabled = true`, its default σ, point and rate).
+    // Measured (largest error inside the 8 windows, mean / max; yaw − course median / p95): hand-made
+    // 1.22 / 1.84 m, 0.09° / 0.37°; installer 2.17 / 4.24 m, 0.13° / 0.44°; datasheet 2.05 / 4.52 m,
+    // 0.12° / 0.42°; KF-GINS noise 1.98 / 3.73 m, 0.11° / 0.42°; 0 resets, no update refused.
+    let cfgs = [
+        (
+            "config/flights/rtklibexplorer-drive-0708.toml",
+            1.5,
+            2.3,
+            0.2,
+            0.5,
+        ),
+        (DRIVE_USER_CONFIGS[0], 2.6, 5.0, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[1], 2.5, 5.3, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[2], 2.4, 4.5, 0.25, 0.6),
+    ];
+    for (cfg_rel, mean_lim, max_lim, med_lim, p95_lim) in cfgs {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg_rel);
+        let mut cfg = Config::load(&path).unwrap();
+        cfg.nhc.enabled = true;
+        let r = run_config(
+            "rtklibexplorer-drive-0708",
+            cfg,
+            Some("period=60,length=15,speed=3"),
+            None,
+        );
+        let o = r.outages.unwrap();
+        let st = &r.sum.engine;
+        println!(
+            "{cfg_rel} + [nhc]: largest inside mean {:.2} m, max {:.2} m; resets {}; non-holonomic {} accepted, {} refused; yaw − course median {:.2}°, p95 {:.2}°",
+            o.mean_max_inside_m,
+            o.max_max_inside_m,
+            st.resets,
+            st.nhc_accepted,
+            st.nhc_rejected,
+            r.course.median_abs_deg,
+            r.course.p95_abs_deg
+        );
+        assert_eq!(o.windows.len(), 8);
+        assert_eq!(r.sum.non_finite_solutions, 0);
+        assert_eq!(st.resets, 0, "{cfg_rel}");
+        assert!(st.nhc_accepted > 2000, "{cfg_rel}: {st:?}");
+        assert!(
+            st.nhc_rejected * 100 <= st.nhc_accepted,
+            "{cfg_rel}: {st:?}"
+        );
+        assert!(
+            o.mean_max_inside_m < mean_lim,
+            "{cfg_rel}: mean {}",
+            o.mean_max_inside_m
+        );
+        assert!(
+            o.max_max_inside_m < max_lim,
+            "{cfg_rel}: max {}",
+            o.max_max_inside_m
+        );
+        assert!(r.course.median_abs_deg < med_lim, "{cfg_rel}");
+        assert!(r.course.p95_abs_deg < p95_lim, "{cfg_rel}");
     }
 }
 

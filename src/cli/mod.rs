@@ -132,6 +132,10 @@ pub enum Cmd {
         /// A reference/truth file: score the solution against it (and the outage ends).
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// The point the reference describes: the IMU's (a simulator's truth), or the GNSS antenna's
+        /// (a reference made by a receiver: the solution is moved by the configured lever arm).
+        #[arg(long, value_enum, default_value_t = ReferencePoint::Imu)]
+        reference_point: ReferencePoint,
         /// Print the summary as JSON.
         #[arg(long)]
         json: bool,
@@ -208,6 +212,9 @@ pub enum Cmd {
         /// Score the forward and smoothed solutions against this reference.
         #[arg(long)]
         reference: Option<PathBuf>,
+        /// The point the reference describes (as `navfuse replay`).
+        #[arg(long, value_enum, default_value_t = ReferencePoint::Imu)]
+        reference_point: ReferencePoint,
         /// Rows per second written (0: every IMU sample; default: the config's output.rate_hz).
         #[arg(long)]
         rate: Option<f64>,
@@ -305,6 +312,23 @@ pub enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+}
+
+/// The point of the body a reference trajectory describes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReferencePoint {
+    Imu,
+    Antenna,
+}
+
+impl ReferencePoint {
+    /// The body-frame offset [m] from the IMU to score at, for a configuration.
+    pub fn offset_b(self, cfg: &navfuse::config::Config) -> Option<nalgebra::Vector3<f64>> {
+        match self {
+            ReferencePoint::Imu => None,
+            ReferencePoint::Antenna => Some(nalgebra::Vector3::from(cfg.gnss.lever_arm_b_m)),
+        }
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -423,6 +447,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             gnss_outages,
             reference,
+            reference_point,
             json,
             reports,
         } => match (recording, imu, gnss, to_pty) {
@@ -452,6 +477,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out,
                 gnss_outages,
                 reference,
+                reference_point,
                 json,
                 reports,
             }),
@@ -512,6 +538,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             gnss_outages,
             reference,
+            reference_point,
             rate,
         } => post_cmd::run(post_cmd::PostArgs {
             imu,
@@ -521,6 +548,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             gnss_outages,
             reference,
+            reference_point,
             rate_hz: rate,
         }),
         Cmd::Calibrate {

@@ -28,6 +28,8 @@ pub struct PostArgs {
     pub out: PathBuf,
     pub gnss_outages: Option<String>,
     pub reference: Option<PathBuf>,
+    /// The point the reference describes.
+    pub reference_point: super::ReferencePoint,
     /// Rows per second written (0: every IMU sample; default: the config's `output.rate_hz`).
     pub rate_hz: Option<f64>,
 }
@@ -306,9 +308,11 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     let period = if rate > 0.0 { 1.0 / rate } else { 0.0 };
     let mut trace = post_report::Trace::default();
     // The error against the reference at a solution (NED [m]) and the reference's position.
+    let point = a.reference_point.offset_b(&cfg);
+    let at = |s: &Solution| Estimate::at_point(s, point.as_ref());
     let err_ned = |s: &Solution| -> Option<(Vector3<f64>, navfuse::nav::earth::Geodetic)> {
         let tr = truth.as_ref()?.at(s.t_s, 0.3)?;
-        let e = epoch_error(&Estimate::from(s), &tr).pos_ned_m?;
+        let e = epoch_error(&at(s), &tr).pos_ned_m?;
         Some((e, tr.pos?))
     };
     let t0 = Instant::now();
@@ -337,10 +341,10 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             write_solution_row(&mut wf, f, calib_cols)?;
         }
         if let Some(c) = cmp_f.as_mut() {
-            c.push(&Estimate::from(f));
+            c.push(&at(f));
         }
         if let Some(o) = fwd_out.as_mut() {
-            o.push(&Estimate::from(f), reps);
+            o.push(&at(f), reps);
         }
         trace.push_forward(f, err_ned(f).map(|x| x.0.x.hypot(x.0.y)));
         Ok(())
@@ -395,11 +399,11 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             err.map(|x| x.0.x.hypot(x.0.y)),
         );
         if let Some(c) = cmp_s.as_mut() {
-            c.push(&Estimate::from(&s));
+            c.push(&at(&s));
         }
         if let Some(o) = sm_out.as_mut() {
             // The smoother uses every epoch: its error anywhere inside the window counts.
-            o.push(&Estimate::from(&s), &[]);
+            o.push(&at(&s), &[]);
         }
         if let Some((e, _)) = err {
             w3.n += 1;

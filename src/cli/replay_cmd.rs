@@ -24,6 +24,8 @@ pub struct ReplayArgs {
     pub out: Option<PathBuf>,
     pub gnss_outages: Option<String>,
     pub reference: Option<PathBuf>,
+    /// The point the reference describes.
+    pub reference_point: super::ReferencePoint,
     pub json: bool,
     /// Write every measurement update report here (CSV).
     pub reports: Option<PathBuf>,
@@ -127,6 +129,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         Some(p) => Some(read_truth(p)?.0),
         None => None,
     };
+    let point = a.reference_point.offset_b(&cfg);
+    let at = |s: &navfuse::nav::Solution| Estimate::at_point(s, point.as_ref());
     let mut cmp = truth.as_ref().map(|t| Comparer::new(t, 0.0));
     let mut cmp_aligned = truth.as_ref().map(|t| Comparer::new(t, 0.0));
     let mut modes = ModeTrace::default();
@@ -196,13 +200,13 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         modes.push(s.t_s, s.mode);
         course.push(s.t_s, s.euler().2, s.mode);
         if let Some(c) = cmp.as_mut() {
-            c.push(&Estimate::from(s));
+            c.push(&at(s));
         }
         if let Some(c) = cmp_aligned.as_mut().filter(|_| s.mode != Mode::Align) {
-            c.push(&Estimate::from(s));
+            c.push(&at(s));
         }
         if let Some(o) = outage_scorer.as_mut() {
-            o.push(&Estimate::from(s), reps);
+            o.push(&at(s), reps);
         }
     })?;
     let wall = t_wall.elapsed().as_secs_f64();
@@ -250,13 +254,15 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         sum.gnss_withheld
     );
     println!(
-        "  GNSS updates: position {} accepted / {} rejected, velocity {} / {}; resets {}; zero-velocity {}",
+        "  GNSS updates: position {} accepted / {} rejected, velocity {} / {}; resets {}; zero-velocity {}; non-holonomic {} / {}",
         st.pos_accepted,
         st.pos_rejected,
         st.vel_accepted,
         st.vel_rejected,
         st.resets,
-        st.zupt_accepted
+        st.zupt_accepted,
+        st.nhc_accepted,
+        st.nhc_rejected
     );
     println!(
         "  GNSS rejections: {} outlier(s) (one fix off), {} divergence(s) (fixes agreeing with each other, not the filter: covariance inflated); rejected position {:.1} %, velocity {:.1} %",

@@ -148,6 +148,7 @@ pub fn demo(scenario: &str, seed: u64, out: Option<PathBuf>) -> anyhow::Result<(
         out: Some(dir.join("solution.csv")),
         gnss_outages: None,
         reference: Some(dir.join("truth.csv")),
+        reference_point: super::ReferencePoint::Imu,
         json: false,
         reports: None,
     });

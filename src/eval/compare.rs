@@ -37,6 +37,19 @@ impl From<&Solution> for Estimate {
     }
 }
 
+impl Estimate {
+    /// The solution moved to a point of the body, `point_b` [m, body frame from the IMU] (a
+    /// reference made by a GNSS receiver describes its antenna); the IMU's own point when `None`.
+    pub fn at_point(s: &Solution, point_b: Option<&Vector3<f64>>) -> Estimate {
+        let mut e = Estimate::from(s);
+        if let Some(l) = point_b {
+            e.pos = Some(s.pos.offset_ned(&(s.q_nb * l)));
+            e.v_n = Some(s.v_n + s.q_nb * s.omega_ib_b.cross(l));
+        }
+        e
+    }
+}
+
 impl From<&NavRecord> for Estimate {
     fn from(r: &NavRecord) -> Self {
         Estimate {

@@ -749,8 +749,14 @@ impl Fuser {
             gnss_num_sv: nsv,
             pos_test_ratio: self.pos_test_ratio,
             vel_test_ratio: self.vel_test_ratio,
-            updates_accepted: st.pos_accepted + st.vel_accepted + st.zupt_accepted,
-            updates_rejected: st.pos_rejected + st.vel_rejected + st.zupt_rejected,
+            updates_accepted: st.pos_accepted
+                + st.vel_accepted
+                + st.zupt_accepted
+                + st.nhc_accepted,
+            updates_rejected: st.pos_rejected
+                + st.vel_rejected
+                + st.zupt_rejected
+                + st.nhc_rejected,
             imu_dropped: st.imu_rejected
                 + self
                     .ports

@@ -179,6 +179,8 @@ pub enum MeasKind {
     GnssVelocity,
     ZeroVelocity,
     Heading,
+    /// A wheeled vehicle's zero sideways and vertical velocity.
+    NonHolonomic,
 }
 
 /// Why an update was not applied.
@@ -949,6 +951,54 @@ impl<const N: usize> Eskf<N> {
         self.update(MeasKind::ZeroVelocity, &y, &h, &r, self.gate.threshold(3))
     }
 
+    /// Non-holonomic constraint of a wheeled vehicle (Sukkarieh 2000; Shin 2001): at the point
+    /// `point_b` [m, body frame from the IMU] — the middle of the rear axle — the vehicle moves
+    /// neither sideways nor through its floor: rows y and z of `v^b = C_bn·v^n + ω^b × l` are zero.
+    /// With `C_bn,true = C_bn·(I − [φ×])` and `ω_true = ω − δb_g`:
+    /// `δv^b = C_bn·δv^n + C_bn·[v^n×]·φ + [l×]·δb_g`.
+    pub fn update_nonholonomic(
+        &mut self,
+        point_b: &Vector3<f64>,
+        std_mps: &nalgebra::Vector2<f64>,
+    ) -> UpdateReport {
+        let (v, h) = self.nonholonomic_model(point_b, &self.omega_ib_b());
+        let r = SMatrix::<f64, 2, 2>::from_diagonal(&std_mps.component_mul(std_mps));
+        self.update(
+            MeasKind::NonHolonomic,
+            &(-v),
+            &h,
+            &r,
+            self.gate.threshold(2),
+        )
+    }
+
+    /// The sideways and vertical velocity at `point_b` for the corrected body rate `omega_ib_b`, and
+    /// its Jacobian w.r.t. the error state.
+    pub fn nonholonomic_model(
+        &self,
+        point_b: &Vector3<f64>,
+        omega_ib_b: &Vector3<f64>,
+    ) -> (nalgebra::Vector2<f64>, SMatrix<f64, 2, N>) {
+        let c_bn = self.nav.q_nb.to_rotation_matrix().into_inner().transpose();
+        let v_b = c_bn * self.nav.v_n + omega_ib_b.cross(point_b);
+        let h_att = c_bn * skew(&self.nav.v_n);
+        let inv_sg = self.err.sg_b.map(|s| 1.0 / (1.0 + s));
+        let h_bg = skew(point_b) * Matrix3::from_diagonal(&inv_sg);
+        let h_sg = h_bg * Matrix3::from_diagonal(omega_ib_b);
+        let mut h = SMatrix::<f64, 2, N>::zeros();
+        for (row, axis) in [1usize, 2].into_iter().enumerate() {
+            for j in 0..3 {
+                h[(row, idx::VEL + j)] = c_bn[(axis, j)];
+                h[(row, idx::ATT + j)] = h_att[(axis, j)];
+                h[(row, idx::BG + j)] = h_bg[(axis, j)];
+                if Self::HAS_SCALE {
+                    h[(row, idx::SG + j)] = h_sg[(axis, j)];
+                }
+            }
+        }
+        (nalgebra::Vector2::new(v_b.y, v_b.z), h)
+    }
+
     /// Replaces position and velocity by a GNSS fix (after a long run of rejections), dropping their
     /// correlations with the rest of the state.
     pub fn reset_position_velocity(
@@ -1496,6 +1546,16 @@ mod tests {
         let w0 = (raw_w - f0.err.bg_b).component_div(&f0.err.sg_b.add_scalar(1.0));
         let hp = f0.position_jacobian(&lever);
         let hv = f0.velocity_jacobian(&lever, &w0);
+        // The non-holonomic constraint's sideways and vertical body velocity at a point behind and
+        // below the IMU.
+        let axle = Vector3::new(-1.4, 0.2, 0.9);
+        let nhc = |e: &Eskf<N>| {
+            let w = (raw_w - e.err.bg_b).component_div(&e.err.sg_b.add_scalar(1.0));
+            let v = e.nav.q_nb.inverse() * e.nav.v_n + w.cross(&axle);
+            nalgebra::Vector2::new(v.y, v.z)
+        };
+        let (v_nhc, hn) = f0.nonholonomic_model(&axle, &w0);
+        assert!((v_nhc - nhc(&f0)).norm() < 1e-12);
         for j in 0..N {
             let mut dx = SVector::<f64, N>::zeros();
             dx[j] = scales[j];
@@ -1506,6 +1566,15 @@ mod tests {
             let (pb, vb) = meas(&b);
             let cp = (pa - pb) / (2.0 * scales[j]);
             let cv = (va - vb) / (2.0 * scales[j]);
+            let cn = (nhc(&a) - nhc(&b)) / (2.0 * scales[j]);
+            for i in 0..2 {
+                assert!(
+                    (cn[i] - hn[(i, j)]).abs() < 1e-4 * (1.0 + hn[(i, j)].abs()),
+                    "Hnhc[{i},{j}] {} vs {}",
+                    hn[(i, j)],
+                    cn[i]
+                );
+            }
             for i in 0..3 {
                 assert!(
                     (cp[i] - hp[(i, j)]).abs() < 1e-4 * (1.0 + hp[(i, j)].abs()),

@@ -731,6 +731,7 @@ pub fn write_report_row<W: Write>(
         crate::nav::eskf::MeasKind::GnssVelocity => "gnss_velocity",
         crate::nav::eskf::MeasKind::ZeroVelocity => "zero_velocity",
         crate::nav::eskf::MeasKind::Heading => "heading",
+        crate::nav::eskf::MeasKind::NonHolonomic => "nonholonomic",
     };
     let reason = r
         .reason

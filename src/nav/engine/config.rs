@@ -119,6 +119,36 @@ pub struct ZuptConfig {
     pub period_s: f64,
 }
 
+/// The non-holonomic constraint of a wheeled vehicle (off by default: aircraft slip sideways).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NhcConfig {
+    pub enabled: bool,
+    /// The point without sideways or vertical motion (middle of the rear axle), body frame from the
+    /// IMU [m].
+    pub point_b_m: Vector3<f64>,
+    /// Measurement σ sideways and vertical [m/s]: what suspension, tyre slip and road bumps allow.
+    pub std_mps: [f64; 2],
+    /// … plus the body rate times this [m]: the uncertainty of `point_b_m` in turns.
+    pub point_uncertainty_m: f64,
+    /// Update period [s].
+    pub period_s: f64,
+    /// Applied above this speed only [m/s] (standing still is the zero-velocity update's).
+    pub min_speed_mps: f64,
+}
+
+impl Default for NhcConfig {
+    fn default() -> Self {
+        NhcConfig {
+            enabled: false,
+            point_b_m: Vector3::zeros(),
+            std_mps: [0.2, 0.2],
+            point_uncertainty_m: 1.0,
+            period_s: 0.2,
+            min_speed_mps: 1.0,
+        }
+    }
+}
+
 /// Optional filter states that estimate the installation in flight (both off by default).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CalibStates {
@@ -180,6 +210,7 @@ pub struct EngineConfig {
     pub gnss: GnssUse,
     pub init: InitConfig,
     pub zupt: ZuptConfig,
+    pub nhc: NhcConfig,
     /// No accepted GNSS update for this long → `Coast` [s].
     pub coast_after_s: f64,
     /// … and for this long, or a horizontal σ above `degraded_std_m` → `Degraded`.
@@ -248,6 +279,7 @@ impl EngineConfig {
                 std_mps: 0.02,
                 period_s: 0.1,
             },
+            nhc: NhcConfig::default(),
             coast_after_s: 1.0,
             degraded_after_s: 30.0,
             degraded_std_m: 50.0,
@@ -310,6 +342,9 @@ pub struct EngineStats {
     pub vel_rejected: u64,
     pub zupt_accepted: u64,
     pub zupt_rejected: u64,
+    /// Non-holonomic constraint updates.
+    pub nhc_accepted: u64,
+    pub nhc_rejected: u64,
     pub resets: u64,
     /// IMU gaps longer than `max_imu_gap_s` (coasted with inflated covariance, or re-initialized).
     pub imu_long_gaps: u64,

@@ -75,6 +75,13 @@ impl Filter {
     pub fn update_zero_velocity(&mut self, std: f64) -> UpdateReport {
         with_filter!(self, f => f.update_zero_velocity(std))
     }
+    pub fn update_nonholonomic(
+        &mut self,
+        point_b: &Vector3<f64>,
+        std: &nalgebra::Vector2<f64>,
+    ) -> UpdateReport {
+        with_filter!(self, f => f.update_nonholonomic(point_b, std))
+    }
     pub fn set_calibration_sigma(&mut self, time_offset_s: f64, lever_m: f64) {
         with_filter!(self, f => f.set_calibration_sigma(time_offset_s, lever_m))
     }

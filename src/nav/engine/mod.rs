@@ -74,6 +74,7 @@ pub struct Engine {
     first_pos_reject_s: Option<f64>,
     still: StillDetector,
     last_zupt_s: f64,
+    last_nhc_s: f64,
     stats: EngineStats,
     reports: VecDeque<UpdateReport>,
     /// Whether the mean rates of the last sample are known (for coasting over gaps).
@@ -126,6 +127,7 @@ impl Engine {
             first_pos_reject_s: None,
             still: StillDetector::new(cfg.zupt.window_s.max(0.1)),
             last_zupt_s: f64::NEG_INFINITY,
+            last_nhc_s: f64::NEG_INFINITY,
             stats: EngineStats::default(),
             reports: VecDeque::new(),
             last_raw: None,
@@ -378,6 +380,7 @@ impl Engine {
         self.first_pos_reject_s = None;
         self.still = StillDetector::new(self.cfg.zupt.window_s.max(0.1));
         self.last_zupt_s = f64::NEG_INFINITY;
+        self.last_nhc_s = f64::NEG_INFINITY;
         self.last_raw = None;
         self.monitor = None;
         self.vib.restart_differences();
@@ -414,6 +417,7 @@ impl Engine {
         self.t_s = Some(raw.t_s);
         self.last_raw = Some(*raw);
         self.maybe_zupt(raw.t_s);
+        self.maybe_nhc(raw.t_s);
         self.solution()
     }
 

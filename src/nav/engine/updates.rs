@@ -396,6 +396,33 @@ impl Engine {
     }
 }
 
+impl Engine {
+    /// The non-holonomic constraint, once the heading is known and the vehicle moves: its σ grows with
+    /// the body rate, for the constrained point's uncertain place.
+    pub(super) fn maybe_nhc(&mut self, t_s: f64) {
+        let c = self.cfg.nhc;
+        if !c.enabled || t_s - self.last_nhc_s < c.period_s {
+            return;
+        }
+        let Phase::Running(filter) = &mut self.phase else {
+            return;
+        };
+        if filter.nav().v_n.norm() < c.min_speed_mps {
+            return;
+        }
+        let turn = filter.omega_ib_b().norm() * c.point_uncertainty_m;
+        let std = nalgebra::Vector2::new(c.std_mps[0].hypot(turn), c.std_mps[1].hypot(turn));
+        let r = filter.update_nonholonomic(&c.point_b_m, &std);
+        if r.accepted {
+            self.stats.nhc_accepted += 1;
+        } else {
+            self.stats.nhc_rejected += 1;
+        }
+        self.report(r);
+        self.last_nhc_s = t_s;
+    }
+}
+
 /// One GNSS position or velocity update with the adaptation around it: the fading factor before it
 /// (an overconfident, drifting filter), the NIS statistics after it, and — when consecutive rejected
 /// fixes agree with each other and not with the filter — the covariance inflated so that the fix
