@@ -159,11 +159,11 @@ fn drive_dead_reckons_through_15_s_outages_every_60_s() {
     );
     assert_eq!(o.unscored, 0);
     // Scored before any information from the returning epoch (the returning velocity's time of validity
-    // is 0.125 s before its stamp, inside the window). Measured 7.51 / 20.0 m at the windows' ends,
-    // 7.55 / 20.0 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
-    assert!(o.mean_horizontal_m < 8.0, "mean {} m", o.mean_horizontal_m);
-    assert!(o.max_horizontal_m < 21.5, "max {} m", o.max_horizontal_m);
-    assert!(o.mean_max_inside_m < 8.0 && o.max_max_inside_m < 21.5);
+    // is 0.125 s before its stamp, inside the window). Measured 7.34 / 19.6 m at the windows' ends,
+    // 7.40 / 19.6 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
+    assert!(o.mean_horizontal_m < 7.8, "mean {} m", o.mean_horizontal_m);
+    assert!(o.max_horizontal_m < 20.5, "max {} m", o.max_horizontal_m);
+    assert!(o.mean_max_inside_m < 7.8 && o.max_max_inside_m < 20.5);
     assert_eq!(r.sum.non_finite_solutions, 0);
 }
 
@@ -333,13 +333,15 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     // 15 s outages every 60 s, scored on the largest horizontal error inside each window before any
     // information from the returning epoch (KF-GINS with its default noise: 13.7 / 33.9 m; tuned on
     // this drive: 10.2 / 25.2 m at the windows' ends). Measured here (mean / max of the largest error
-    // inside, resets, yaw − course median / p95): installer 8.88 / 20.5 m, 0, 0.84° / 2.56°;
-    // datasheet 9.17 / 20.5 m, 0, 0.50° / 1.26°; KF-GINS noise 7.72 / 21.3 m, 0, 0.45° / 1.40°
-    // (before this work: 118.6 / 172.2, 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
+    // inside, resets, yaw − course median / p95): installer 7.58 / 20.4 m, 0, 0.34° / 1.44°;
+    // datasheet 8.49 / 20.2 m, 0, 0.53° / 1.32°; KF-GINS noise 7.23 / 21.1 m, 0, 0.42° / 1.47°
+    // (before the latency was applied early and in step with the state: 8.88 / 20.5, 9.17 / 20.5,
+    // 7.72 / 21.3 m; the installer's yaw − course 0.84° / 2.56°; before this work: 118.6 / 172.2,
+    // 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
     let limits = [
-        (9.6, 21.5, 1.1, 3.0),
-        (9.9, 21.5, 0.75, 1.7),
-        (8.4, 22.3, 0.7, 1.9),
+        (8.2, 21.4, 0.5, 1.9),
+        (9.1, 21.2, 0.7, 1.7),
+        (7.9, 22.0, 0.6, 1.9),
     ];
     for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
         let r = run_with(
@@ -385,8 +387,8 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
 #[test]
 fn the_installer_config_s_sigma_is_consistent_when_scored_at_the_antenna_the_reference_describes() {
     // The reference is the receiver's RTK solution: the antenna's point, 5 cm from the IMU. Scored at
-    // the IMU, the 5 cm show as errors against the RTK's 1 cm σ (measured: 58.2 % / 64.5 % of the
-    // epochs within 3σ north / east); at the antenna 99.77 % / 99.04 %.
+    // the IMU, the 5 cm show as errors against the RTK's 1 cm σ (measured: 58.0 % / 64.9 % of the
+    // epochs within 3σ north / east); at the antenna 99.75 % / 99.69 %.
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(DRIVE_USER_CONFIGS[0]);
     let cfg = Config::load(&path).unwrap();
     let lever = nalgebra::Vector3::from(cfg.gnss.lever_arm_b_m);
@@ -417,8 +419,8 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
     // The same user configurations and the hand-made one, with the one thing every installer of a
     // car knows: it rolls without slipping (`[nhc] enabled = true`, its default σ, point and rate).
     // Measured (largest error inside the 8 windows, mean / max; yaw − course median / p95): hand-made
-    // 1.22 / 1.84 m, 0.09° / 0.37°; installer 2.17 / 4.24 m, 0.13° / 0.44°; datasheet 2.05 / 4.52 m,
-    // 0.12° / 0.42°; KF-GINS noise 1.98 / 3.73 m, 0.11° / 0.42°; 0 resets, no update refused.
+    // 1.22 / 1.83 m, 0.09° / 0.36°; installer 1.81 / 3.44 m, 0.11° / 0.42°; datasheet 1.85 / 4.04 m,
+    // 0.12° / 0.43°; KF-GINS noise 1.84 / 3.39 m, 0.11° / 0.44°; 0 resets, no update refused.
     let cfgs = [
         (
             "config/flights/rtklibexplorer-drive-0708.toml",
@@ -427,9 +429,9 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
             0.2,
             0.5,
         ),
-        (DRIVE_USER_CONFIGS[0], 2.6, 5.0, 0.25, 0.6),
-        (DRIVE_USER_CONFIGS[1], 2.5, 5.3, 0.25, 0.6),
-        (DRIVE_USER_CONFIGS[2], 2.4, 4.5, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[0], 2.2, 4.2, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[1], 2.2, 4.8, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[2], 2.2, 4.1, 0.25, 0.6),
     ];
     for (cfg_rel, mean_lim, max_lim, med_lim, p95_lim) in cfgs {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg_rel);
@@ -578,9 +580,8 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
         .collect();
     println!("calibrated lever arm {lever:?}");
     assert!(lever.iter().all(|v| v.abs() < 0.1), "{lever:?}");
-    // Measured: largest error inside the 8 windows mean 7.47 m, max 20.76 m (with the state and the
-    // installer's lever arm 7.60 / 20.90; hand-made config 7.55 / 20.02 m, installer only 8.88 /
-    // 20.49 m); yaw − course median 0.40°, p95 1.05°; 0 resets.
+    // Measured: largest error inside the 8 windows mean 7.39 m, max 20.33 m (hand-made config
+    // 7.40 / 19.60 m, installer only 7.58 / 20.43 m); yaw − course median 0.38°, p95 1.02°; 0 resets.
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,
@@ -674,8 +675,8 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
 
 /// `navfuse post` on the drive with 15 s outages every 60 s: (smoothed largest error anywhere inside
 /// the windows: mean, max; forward largest inside before the returning epoch: mean, max; share of
-/// smoothed epochs within 3σ), and the output directory.
-fn post_drive(cfg: &str, dir: &std::path::Path) -> ([f64; 4], f64) {
+/// smoothed epochs within 3σ), and the output directory; `extra` arguments for `navfuse post`.
+fn post_drive(cfg: &str, dir: &std::path::Path, extra: &[&str]) -> ([f64; 4], f64) {
     let d = flight_dir("rtklibexplorer-drive-0708");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_navfuse"))
         .arg("post")
@@ -687,7 +688,9 @@ fn post_drive(cfg: &str, dir: &std::path::Path) -> ([f64; 4], f64) {
         .arg(d.join("gnss.csv"))
         .arg("--reference")
         .arg(d.join("reference.csv"))
-        .args(["--gnss-outages", "period=60,length=15,speed=3", "--out"])
+        .args(["--gnss-outages", "period=60,length=15,speed=3"])
+        .args(extra)
+        .arg("--out")
         .arg(dir)
         .output()
         .unwrap();
@@ -720,12 +723,16 @@ fn post_drive(cfg: &str, dir: &std::path::Path) -> ([f64; 4], f64) {
 #[test]
 fn post_smooths_the_drive_s_outages_to_decimetres() {
     let dir = tempfile::tempdir().unwrap();
-    // Measured: hand-made config smoothed 0.344 / 0.521 m (forward 7.549 / 20.022 m, identical to
+    // Measured: hand-made config smoothed 0.335 / 0.555 m (forward 7.399 / 19.596 m, identical to
     // `navfuse replay`), 99.3 % of smoothed epochs within 3σ.
-    let (f, w3) = post_drive("config/flights/rtklibexplorer-drive-0708.toml", dir.path());
-    assert!(f[0] < 0.42 && f[1] < 0.65, "{f:?}");
+    let (f, w3) = post_drive(
+        "config/flights/rtklibexplorer-drive-0708.toml",
+        dir.path(),
+        &[],
+    );
+    assert!(f[0] < 0.40 && f[1] < 0.65, "{f:?}");
     assert!(
-        (f[2] - 7.549).abs() < 0.01 && (f[3] - 20.022).abs() < 0.01,
+        (f[2] - 7.399).abs() < 0.01 && (f[3] - 19.596).abs() < 0.01,
         "{f:?}"
     );
     assert!(w3 > 98.0, "{w3} % within 3σ");
@@ -783,11 +790,16 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
     let r0 = &sbet[sbet.len() / 2];
     assert!((r0.lat_rad.to_degrees() - 40.1).abs() < 0.1, "{r0:?}");
     assert!((r0.lon_rad.to_degrees() + 105.15).abs() < 0.1, "{r0:?}");
-    // Installer-only config. Measured: smoothed 0.656 / 2.571 m (forward 8.875 / 20.490 m); only
-    // 21 % within 3σ: with the receiver's 1 cm RTK σ unfloored the smoothed σ is a few cm, below its
-    // disagreement with the reference solution.
+    // Installer-only config, scored at the antenna the reference describes. Measured: smoothed
+    // 0.418 / 0.742 m (forward 7.586 / 20.436 m), 94.8 % within 3σ (at the IMU: 21.8 %, the 5 cm
+    // lever arm against the 1 cm RTK σ). Before the latency was applied early and in step with the
+    // state: smoothed 0.656 / 2.571 m.
     let dir2 = tempfile::tempdir().unwrap();
-    let (f, w3) = post_drive("config/flights/user/drive-installer.toml", dir2.path());
-    assert!(f[0] < 0.72 && f[1] < 2.7, "{f:?}");
-    assert!(w3 > 19.5, "{w3} % within 3σ");
+    let inst = "config/flights/user/drive-installer.toml";
+    let (f, w3) = post_drive(inst, dir2.path(), &["--reference-point", "antenna"]);
+    let (_, w3_imu) = post_drive(inst, dir2.path(), &[]);
+    println!("installer: {f:?}, {w3} % within 3σ at the antenna, {w3_imu} % at the IMU");
+    assert!(f[0] < 0.50 && f[1] < 0.90, "{f:?}");
+    assert!(w3 > 93.5, "{w3} % within 3σ");
+    assert!(w3_imu < 30.0, "{w3_imu} % within 3σ at the IMU");
 }

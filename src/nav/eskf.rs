@@ -1032,6 +1032,24 @@ impl<const N: usize> Eskf<N> {
         self.apply_floors();
     }
 
+    /// Moves the state `dt_s` back along its own motion (position by v·dt, velocity by a·dt, attitude
+    /// by the body rate × dt): what the GNSS updates made the state at one IMU time describe, it
+    /// describes `dt_s` later once the fixes are mapped `dt_s` later onto the IMU's time base (a latency
+    /// estimate that grows). Without it every latency step in motion is a position jump of v·dt that
+    /// the gate refuses.
+    pub fn retard(&mut self, dt_s: f64) {
+        if !dt_s.is_finite() || dt_s == 0.0 {
+            return;
+        }
+        self.nav.pos = self.nav.pos.offset_ned(&(-self.nav.v_n * dt_s));
+        let dv = -self.acc_n * dt_s;
+        self.nav.v_n += dv;
+        self.v_at_flush += dv;
+        let omega = self.omega_ib_b();
+        self.nav.q_nb *= quat_from_rotvec(&(-omega * dt_s));
+        self.nav.q_nb.renormalize();
+    }
+
     /// Multiplies the whole covariance by `s` (≥ 1): the filter admits it was overconfident, keeping the
     /// correlations it learned (used on divergence, so that the next fix passes the gate).
     pub fn inflate_covariance(&mut self, s: f64) {
@@ -1603,6 +1621,30 @@ mod tests {
         check_h::<21>();
         check_h::<19>();
         check_h::<25>();
+    }
+
+    #[test]
+    fn retard_moves_the_state_back_along_its_own_motion() {
+        let mut f = filter::<15>();
+        f.acc_n = Vector3::new(1.0, -2.0, 0.5);
+        f.prev = ImuIncrement {
+            t_s: 0.0,
+            dt_s: 0.01,
+            dtheta_b: Vector3::new(0.0, 0.0, 0.3) * 0.01,
+            dvel_b: Vector3::zeros(),
+        };
+        let before = f.nav;
+        let omega = f.omega_ib_b();
+        f.retard(0.1);
+        let d = f.nav.pos.ned_from(&before.pos);
+        assert!((d - before.v_n * -0.1).norm() < 1e-6, "{d}");
+        assert!((f.nav.v_n - (before.v_n - f.acc_n * 0.1)).norm() < 1e-12);
+        let back = before.q_nb * quat_from_rotvec(&(-omega * 0.1));
+        assert!(f.nav.q_nb.angle_to(&back) < 1e-12);
+        // And forward again: where it was, to second order (the velocity moved too: |a|·δ²).
+        f.retard(-0.1);
+        assert!(f.nav.pos.ned_from(&before.pos).norm() < 0.03);
+        assert!(f.nav.q_nb.angle_to(&before.q_nb) < 1e-12);
     }
 
     #[test]

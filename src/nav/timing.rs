@@ -9,8 +9,11 @@
 //! reported velocities. Least squares over the horizontal components of all epochs: τ_v = Σ(v − d)·a /
 //! Σa², with its σ from the residual. Needs accelerations (speed changes or turns).
 //!
-//! **IMU latency L.** The vertical angular rate from the gyros (ω projected on the accelerometer's low-
-//! passed "up", so no attitude is needed) is integrated to a yaw ψ_imu(t) on the IMU's time base. The
+//! **IMU latency L.** The vertical angular rate from the gyros is integrated to a yaw ψ_imu(t) on the
+//! IMU's time base: ω projected on the navigation frame's "down" of the levelled or running filter
+//! when the engine has one (exact in a banked turn), before that on the accelerometer's low-passed "up"
+//! (no attitude needed, but in a coordinated turn the specific force tilts with the bank: on simulated
+//! s-turns that projection made the latency 50 ms short at every true latency). The
 //! course rate of the GNSS velocity over the same epochs, r_i = Δcourse / (t_{i+1} − t_{i−1}) at t_i + τ_v,
 //! is compared with the IMU's yaw change over the same interval shifted by each candidate lag
 //! (−`max_lag_s` … +`max_lag_s` in 5 ms steps): the cost Σ(r − x_L − b)² with a common gyro bias b is
@@ -18,7 +21,10 @@
 //! (the IMU's stamps are late by L when L > 0). The box filter of the central difference is the same on
 //! both sides, so the comparison is exact for any motion. Only epochs faster than `min_speed_mps` enter
 //! (the course is noise when slow). The estimate is used once the turning seen is enough to fix it
-//! (`min_turn_rad2_s2`) and its curvature gives a σ below `max_sigma_s`. This is the hand procedure of
+//! (`min_turn_rad2_s2`) and its curvature gives a σ below `max_sigma_s` — or sooner, with a σ up to
+//! 50 ms, once it lies 4σ from zero: an unknown latency of 0.25 s writes rate × 0.25 s into the heading
+//! in every fast turn (7° at 29 °/s on the drive's first one), so a coarse value early beats a fine one
+//! late. This is the hand procedure of
 //! config/flights/rtklibexplorer-drive-0708.toml, run continuously.
 //!
 //! Valid for vehicles whose course follows their heading over a turn (cars, fixed wings, helicopters in
@@ -26,6 +32,11 @@
 
 use nalgebra::Vector3;
 use std::collections::VecDeque;
+
+/// A latency estimate with a σ up to this [s] is applied early …
+const EARLY_MAX_SIGMA_S: f64 = 0.05;
+/// … when it lies this many σ from zero.
+const EARLY_SIGNIFICANCE: f64 = 4.0;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TimingConfig {
@@ -146,6 +157,19 @@ impl TimingEstimator {
 
     /// One IMU sample on the IMU's own time base (stamps as given, before any latency correction).
     pub fn push_imu(&mut self, t_s: f64, dt_s: f64, omega_b: &Vector3<f64>, f_b: &Vector3<f64>) {
+        self.push_imu_with_down(t_s, dt_s, omega_b, f_b, None);
+    }
+
+    /// As [`Self::push_imu`], with the navigation frame's "down" in body axes when an attitude is
+    /// known: the vertical rate is projected on it instead of on the accelerometer's "up".
+    pub fn push_imu_with_down(
+        &mut self,
+        t_s: f64,
+        dt_s: f64,
+        omega_b: &Vector3<f64>,
+        f_b: &Vector3<f64>,
+        down_b: Option<&Vector3<f64>>,
+    ) {
         if !self.cfg.imu_latency || dt_s <= 0.0 {
             return;
         }
@@ -165,9 +189,12 @@ impl TimingEstimator {
             };
             self.up_lp = Some(lp);
         }
-        let Some(up) = self.up_lp else { return };
-        // Rate about "down" = −rate about "up"; clockwise turns positive, like the course.
-        self.psi_now += -omega_b.dot(&up) * dt_s;
+        let rate_down = match (down_b, self.up_lp) {
+            (Some(d), _) => omega_b.dot(d),
+            (None, Some(up)) => -omega_b.dot(&up),
+            (None, None) => return,
+        };
+        self.psi_now += rate_down * dt_s;
         self.psi.push_back((t_s, self.psi_now));
         let keep = 4.0 * self.cfg.max_lag_s + 6.0;
         while self.psi.front().is_some_and(|(t, _)| t_s - t > keep) {
@@ -359,7 +386,12 @@ impl TimingEstimator {
         // σ² of the minimum of a least-squares cost: 2·σ²_e / curvature, σ²_e = cost / (n − 2).
         let s2 = (c0 / (n - 2.0).max(1.0)).max(0.0);
         let sigma = (2.0 * s2 / curv).sqrt();
-        (sigma <= self.cfg.max_sigma_s).then_some(TimeEstimate {
+        // Precise enough; or, sooner, clearly not zero: a latency of 0.25 ± 0.03 s applied is far
+        // better than 0.25 s not applied, whose error a fast turn writes into the heading (rate × the
+        // latency) and the straight after it cannot take out.
+        let usable = sigma <= self.cfg.max_sigma_s
+            || (sigma <= EARLY_MAX_SIGMA_S && lag.abs() >= EARLY_SIGNIFICANCE * sigma);
+        usable.then_some(TimeEstimate {
             value_s: lag,
             sigma_s: sigma,
             epochs: self.n,

@@ -98,6 +98,9 @@ impl Filter {
     pub fn set_model(&mut self, m: ProcessModel) {
         with_filter!(self, f => f.model = m)
     }
+    pub fn retard(&mut self, dt_s: f64) {
+        with_filter!(self, f => f.retard(dt_s))
+    }
     pub fn inflate_covariance(&mut self, s: f64) {
         with_filter!(self, f => f.inflate_covariance(s))
     }

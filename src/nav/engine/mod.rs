@@ -5,8 +5,11 @@
 //! updates and the navigation mode.
 //!
 //! Pure: no clock, no I/O. Time is the IMU's time base in seconds; GNSS fixes must be on the same base
-//! (the estimated IMU latency moves them onto it, and the solution's time back onto theirs). Frames:
-//! body FRD, navigation NED.
+//! (the estimated IMU latency moves them onto it, and the solution's time back onto theirs). When that
+//! latency changes in motion, the running state and the queued fixes move with it (`Eskf::retard`):
+//! the state the GNSS updates made describes the vehicle at the fixes' times, and a fix mapped 0.1 s
+//! later would otherwise meet it v·0.1 s off — a 2 m step the gate refuses and the divergence
+//! inflation then spreads into the biases. Frames: body FRD, navigation NED.
 //!
 //! Files: `config.rs` (settings, solution, counters), `filter.rs` (the 15/21-state filter behind one
 //! type), `level.rs` (stationarity and levelling), `updates.rs` (GNSS and zero-velocity updates,
@@ -310,12 +313,39 @@ impl Engine {
         if let Some(gap) = long_gap {
             self.after_long_gap(gap);
         }
-        self.timing
-            .push_imu(raw.t_s, inc.dt_s, &raw.omega_b(), &raw.f_b());
+        let down_b = match &self.phase {
+            Phase::Running(f) => Some(f.nav().q_nb.inverse() * Vector3::z()),
+            Phase::Heading { q_nb, .. } => Some(q_nb.inverse() * Vector3::z()),
+            Phase::Levelling(_) | Phase::Aligning(_) => None,
+        };
+        self.timing.push_imu_with_down(
+            raw.t_s,
+            inc.dt_s,
+            &raw.omega_b(),
+            &raw.f_b(),
+            down_b.as_ref(),
+        );
         if let Some(e) = self.timing.imu_latency() {
             // At most a fifth of the sample interval per sample: the solution's times stay increasing.
             let step = (e.value_s - self.latency_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
-            self.latency_s += step;
+            match &mut self.phase {
+                // The fixes from now on land `step` later on the IMU's time base: the running state
+                // moves back with them.
+                Phase::Running(f) => {
+                    f.retard(step);
+                    self.latency_s += step;
+                    // … and so do the fixes already queued.
+                    for p in self.pending.iter_mut() {
+                        p.t_s += step;
+                    }
+                    if let Some(t) = self.last_gnss_t.as_mut() {
+                        *t += step;
+                    }
+                }
+                // The bank's own states are not moved: the latency waits for the hand-over.
+                Phase::Aligning(_) => {}
+                Phase::Levelling(_) | Phase::Heading { .. } => self.latency_s += step,
+            }
         }
         self.stats.imu_samples += 1;
         if self.vib.push(inc.dt_s, &raw.omega_b(), &raw.f_b()) {
