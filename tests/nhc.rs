@@ -19,6 +19,7 @@ fn outage(seed: u64, nhc: bool) -> (f64, f64, u64, u64) {
     let spec = ImuSpec::mems_consumer_grade();
     let (imu, gnss) = simulate(&traj, &ImuErrorModel::Physical(spec), &sc.gnss, seed);
     let mut cfg = engine_config_for_sim(&traj, &spec, &sc.gnss, sc.still_s, 5.0, seed);
+    assert!(!cfg.nhc.enabled, "off by default");
     cfg.nhc.enabled = nhc;
     let truth = truth_records(&traj);
     let t0 = traj.truth[0].t_s;
@@ -56,7 +57,7 @@ fn a_car_crosses_an_outage_with_less_drift_when_the_filter_knows_it_cannot_slip(
         println!(
             "seed {seed}: largest error in the outage {off:.2} m without the constraint, {on:.2} m with it (σ {std_on:.2} m); {accepted} updates accepted, {rejected} refused"
         );
-        // Off by default: nothing applied.
+        // Switched off: nothing applied.
         assert_eq!(n_off, 0);
         assert!(accepted > 1000, "{accepted}");
         assert_eq!(rejected, 0);

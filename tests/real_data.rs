@@ -339,9 +339,9 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     // 7.72 / 21.3 m; the installer's yaw − course 0.84° / 2.56°; before this work: 118.6 / 172.2,
     // 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
     let limits = [
-        (8.2, 21.4, 0.5, 1.9),
-        (9.1, 21.2, 0.7, 1.7),
-        (7.9, 22.0, 0.6, 1.9),
+        (8.2, 21.4, 0.42, 1.7),
+        (9.1, 21.2, 0.64, 1.55),
+        (7.9, 22.0, 0.5, 1.75),
     ];
     for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
         let r = run_with(
@@ -424,14 +424,14 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
     let cfgs = [
         (
             "config/flights/rtklibexplorer-drive-0708.toml",
-            1.5,
-            2.3,
-            0.2,
-            0.5,
+            1.45,
+            2.2,
+            0.13,
+            0.45,
         ),
-        (DRIVE_USER_CONFIGS[0], 2.2, 4.2, 0.25, 0.6),
-        (DRIVE_USER_CONFIGS[1], 2.2, 4.8, 0.25, 0.6),
-        (DRIVE_USER_CONFIGS[2], 2.2, 4.1, 0.25, 0.6),
+        (DRIVE_USER_CONFIGS[0], 2.2, 4.2, 0.16, 0.52),
+        (DRIVE_USER_CONFIGS[1], 2.2, 4.8, 0.16, 0.52),
+        (DRIVE_USER_CONFIGS[2], 2.2, 4.1, 0.16, 0.52),
     ];
     for (cfg_rel, mean_lim, max_lim, med_lim, p95_lim) in cfgs {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(cfg_rel);

@@ -72,15 +72,21 @@ fn a_latency_found_on_banked_turns_is_unbiased() {
     // without moving the state): seed 1 −0.1546 s, 28 refused, 14 divergences, the heading lost
     // (180° off). The first turn, flown before anything is known of the latency, still throws the
     // heading off by up to 53° on the leg after it (seeds 2, 3): not solved here.
-    for seed in 1..=3 {
+    // Per seed: (refused position fixes, divergences) allowed, a little above the measured.
+    let limits = [(6, 4), (10, 4), (18, 11)];
+    for (seed, (max_refused, max_div)) in (1..=3).zip(limits) {
         let o = flight(seed, 0.1);
         println!(
             "seed {seed}: latency {:?} s, position fixes refused {}, divergences {}, largest yaw error after 100 s {:.2}°",
             o.latency_s, o.pos_rejected, o.divergences, o.worst_yaw_deg
         );
         let l = o.latency_s.expect("the latency is determined");
-        assert!((l + 0.1).abs() < 0.008, "seed {seed}: {l}");
-        assert!(o.pos_rejected <= 18, "seed {seed}: {}", o.pos_rejected);
-        assert!(o.divergences <= 11, "seed {seed}: {}", o.divergences);
+        assert!((l + 0.1).abs() < 0.0065, "seed {seed}: {l}");
+        assert!(
+            o.pos_rejected <= max_refused,
+            "seed {seed}: {}",
+            o.pos_rejected
+        );
+        assert!(o.divergences <= max_div, "seed {seed}: {}", o.divergences);
     }
 }

@@ -394,9 +394,7 @@ impl Engine {
             self.last_zupt_s = t_s;
         }
     }
-}
 
-impl Engine {
     /// The non-holonomic constraint, once the heading is known and the vehicle moves: its σ grows with
     /// the body rate, for the constrained point's uncertain place.
     pub(super) fn maybe_nhc(&mut self, t_s: f64) {
