@@ -136,6 +136,10 @@ pub struct FilterSection {
     /// Estimate the GNSS–IMU time offset as a filter state (src/nav/eskf.rs, the calibration block):
     /// what the timing offsets and estimators leave [s]; its σ goes into the solution.
     pub time_offset_state: bool,
+    /// Otherwise switch that state on by itself once the filter moves at `time_offset_state_speed_mps`
+    /// (the default: below it the offset is not observable; src/nav/engine/config.rs, `CalibStates`).
+    pub time_offset_state_auto: bool,
+    pub time_offset_state_speed_mps: f64,
     /// Its initial 1-σ [s].
     pub time_offset_sigma_s: f64,
     /// Estimate a correction to `gnss.lever_arm_b_m` as filter states.
@@ -165,6 +169,11 @@ impl Default for FilterSection {
             reinit_after_gap_s: d.reinit_after_gap_s,
             max_gnss_lead_s: d.max_gnss_lead_s,
             time_offset_state: d.calib.time_offset,
+            time_offset_state_auto: d.calib.time_offset_from_speed_mps.is_some(),
+            time_offset_state_speed_mps: d
+                .calib
+                .time_offset_from_speed_mps
+                .unwrap_or(crate::nav::engine::TIME_OFFSET_FROM_SPEED_MPS),
             time_offset_sigma_s: d.calib.time_offset_sigma_s,
             lever_arm_state: d.calib.lever_arm,
             lever_arm_sigma_m: d.calib.lever_arm_sigma_m,
@@ -596,6 +605,14 @@ impl Config {
         }
         e.max_gnss_lead_s = positive("filter.max_gnss_lead_s", f.max_gnss_lead_s)?;
         e.calib.time_offset = f.time_offset_state;
+        e.calib.time_offset_from_speed_mps = if f.time_offset_state_auto {
+            Some(positive(
+                "filter.time_offset_state_speed_mps",
+                f.time_offset_state_speed_mps,
+            )?)
+        } else {
+            None
+        };
         e.calib.lever_arm = f.lever_arm_state;
         e.calib.time_offset_sigma_s =
             positive("filter.time_offset_sigma_s", f.time_offset_sigma_s)?;

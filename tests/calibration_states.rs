@@ -166,17 +166,46 @@ fn the_lever_arm_state_corrects_a_mismeasured_lever_arm() {
 
 #[test]
 fn without_the_states_there_is_no_calibration_and_a_switched_off_half_stays_put() {
-    // The calibration block off (the default) gives no estimate, and with both halves switched off
-    // inside an active block (the lever-arm state alone) the time offset stays at 0 (its variance is
-    // at the floor, 1e−14 s²).
-    let (sols, _, _) = run(1, 5.0, 0.0, [0.0; 3], [0.0; 3], CalibStates::default());
+    // The calibration block switched off (time offset neither on nor switching itself on, no lever
+    // arm) gives no estimate, and with both halves switched off inside an active block (the
+    // lever-arm state alone) the time offset stays at 0 (its variance is at the floor, 1e−14 s²).
+    let off = CalibStates {
+        time_offset_from_speed_mps: None,
+        ..CalibStates::default()
+    };
+    let (sols, _, _) = run(1, 5.0, 0.0, [0.0; 3], [0.0; 3], off);
     assert!(sols.iter().all(|s| s.calib.is_none()));
     let on = CalibStates {
         lever_arm: true,
-        ..CalibStates::default()
+        ..off
     };
     let (sols, _, _) = run(1, 5.0, 0.0, [0.0; 3], [0.0; 3], on);
     let c = sols.last().and_then(|s| s.calib).unwrap();
     assert!(c.time_offset_s.abs() < 1e-9, "{}", c.time_offset_s);
     assert!(c.std_time_offset_s < 1e-6);
+}
+
+#[test]
+fn by_default_the_time_offset_switches_itself_on_in_motion_and_finds_nothing_where_there_is_nothing()
+ {
+    // The default: the block is there from the start with the time offset held at 0 (σ at its
+    // floor) until the aircraft moves at 5 m/s; then it estimates, and with correct stamps it ends at
+    // 0 within its σ. Measured (seed 1): −0.0002 ± 0.0013 s at the end.
+    let (sols, _, _) = run(1, 5.0, 0.0, [0.0; 3], [0.0; 3], CalibStates::default());
+    let first = sols.iter().find_map(|s| s.calib).expect("the block exists");
+    assert!(
+        first.std_time_offset_s < 1e-6,
+        "{}",
+        first.std_time_offset_s
+    );
+    let c = sols.last().and_then(|s| s.calib).unwrap();
+    println!(
+        "default: time offset at the end {:+.4} ± {:.4} s",
+        c.time_offset_s, c.std_time_offset_s
+    );
+    assert!(
+        c.std_time_offset_s > 1e-4 && c.std_time_offset_s < 0.002,
+        "{c:?}"
+    );
+    assert!(c.time_offset_s.abs() < 3.0 * c.std_time_offset_s, "{c:?}");
 }

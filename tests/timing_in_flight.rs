@@ -1,6 +1,8 @@
 //! The IMU latency estimated in flight on an aircraft's banked (coordinated) turns: the gyro is
 //! projected on the filter's "down", not on the specific force that tilts with the bank, so the
 //! estimate is unbiased; it is applied in motion with the state and the queued fixes moved along.
+//! Where it cannot be found (0.5 m fixes never time the velocity), the filter's time-offset state,
+//! switched on by itself once the aircraft moves, takes the offset.
 
 use navfuse::eval::compare::{Estimate, epoch_error};
 use navfuse::eval::flight::{engine_config_for_sim, imu_records, truth_records};
@@ -12,23 +14,34 @@ use navfuse::sim::scenario::simulate;
 
 struct Outcome {
     latency_s: Option<f64>,
+    /// The latency applied at the end [s].
+    applied_s: f64,
+    /// The time-offset state at the end, if the filter has it [s].
+    time_offset_s: Option<f64>,
+    time_offset_started: u64,
     pos_rejected: u64,
     divergences: u64,
     /// Largest |yaw error| after 100 s (the first turn is at 75–90 s) [deg].
     worst_yaw_deg: f64,
 }
 
-/// The s-turns flight with RTK-grade fixes at 5 Hz stamped `latency_s` late (the IMU is early by as
-/// much against them), the filter told nothing about it.
-fn flight(seed: u64, latency_s: f64) -> Outcome {
+/// The s-turns flight with fixes at 5 Hz stamped `latency_s` late (the IMU is early by as much
+/// against them), the filter told nothing about it; RTK-grade fixes or the simulator's default
+/// (0.5 m), the time-offset state switching itself on (the default) or not.
+fn flight(seed: u64, latency_s: f64, rtk: bool, auto_state: bool) -> Outcome {
     let mut sc = Scenario::builtin("s-turns").unwrap();
     sc.gnss.rate_hz = 5.0;
-    sc.gnss.std_pos_ned_m = [0.02, 0.02, 0.05];
+    if rtk {
+        sc.gnss.std_pos_ned_m = [0.02, 0.02, 0.05];
+    }
     sc.gnss.latency_s = latency_s;
     let traj = sc.trajectory().unwrap();
     let spec = ImuSpec::mems_mid_grade();
     let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
-    let cfg = engine_config_for_sim(&traj, &spec, &sc.gnss, sc.still_s, 5.0, seed);
+    let mut cfg = engine_config_for_sim(&traj, &spec, &sc.gnss, sc.still_s, 5.0, seed);
+    if !auto_state {
+        cfg.calib.time_offset_from_speed_mps = None;
+    }
     let truth = truth_records(&traj);
     let t0 = traj.truth[0].t_s;
     let mut engine = Engine::new(cfg);
@@ -46,8 +59,11 @@ fn flight(seed: u64, latency_s: f64) -> Outcome {
             if s.t_s < t0 + 100.0 {
                 return;
             }
-            // The solution is on the fixes' time base: the vehicle `latency_s` earlier.
-            if let Some(tr) = truth.at(s.t_s - latency_s, 1.0) {
+            // The solution is on the fixes' time base moved back by the latency applied: with the
+            // latency found (RTK) the vehicle `latency_s` earlier; without (the applied latency is
+            // checked to be ~0 then) at the IMU's time.
+            let shift = if rtk { latency_s } else { 0.0 };
+            if let Some(tr) = truth.at(s.t_s - shift, 1.0) {
                 let mut e = Estimate::from(s);
                 e.t_s = tr.t_s;
                 if let Some(y) = epoch_error(&e, &tr).euler {
@@ -59,6 +75,12 @@ fn flight(seed: u64, latency_s: f64) -> Outcome {
     .unwrap();
     Outcome {
         latency_s: engine.imu_latency().1.map(|e| e.value_s),
+        applied_s: engine.imu_latency().0,
+        time_offset_s: engine
+            .solution()
+            .and_then(|s| s.calib)
+            .map(|c| c.time_offset_s),
+        time_offset_started: sum.engine.time_offset_started,
         pos_rejected: sum.engine.pos_rejected,
         divergences: sum.engine.divergences,
         worst_yaw_deg: worst,
@@ -67,15 +89,19 @@ fn flight(seed: u64, latency_s: f64) -> Outcome {
 
 #[test]
 fn a_latency_found_on_banked_turns_is_unbiased() {
-    // Measured (seeds 1–3, fixes 0.1 s late): latency −0.1049 / −0.1030 / −0.1047 s; position fixes
-    // refused 4 / 7 / 14, divergences 2 / 2 / 9. Before (the accelerometer's "up", the latency applied
-    // without moving the state): seed 1 −0.1546 s, 28 refused, 14 divergences, the heading lost
-    // (180° off). The first turn, flown before anything is known of the latency, still throws the
-    // heading off by up to 53° on the leg after it (seeds 2, 3): not solved here.
-    // Per seed: (refused position fixes, divergences) allowed, a little above the measured.
-    let limits = [(6, 4), (10, 4), (18, 11)];
-    for (seed, (max_refused, max_div)) in (1..=3).zip(limits) {
-        let o = flight(seed, 0.1);
+    // Measured (seeds 1–3, fixes 0.1 s late; the time-offset state switching itself on, the
+    // default): latency −0.1040 / −0.1008 / −0.1019 s; position fixes refused 6 / 3 / 4, divergences
+    // 2 / 0 / 0; largest yaw error after 100 s 0.77 / 2.06 / 0.98°. Without the state (the previous
+    // stop): −0.1049 / −0.1030 / −0.1047 s, refused 4 / 7 / 14, divergences 2 / 2 / 9, and the first
+    // turn, flown before anything was known of the latency, threw the heading off by up to 53° on the
+    // leg after it (seeds 2, 3). Before the gyro was projected on the filter's "down" (the
+    // accelerometer's "up", the latency applied without moving the state): seed 1 −0.1546 s, 28
+    // refused, 14 divergences, the heading lost (180° off).
+    // Per seed: (refused position fixes, divergences, largest yaw error [deg]) allowed, a little above
+    // the measured.
+    let limits = [(8, 3, 1.2), (5, 2, 2.6), (6, 2, 1.5)];
+    for (seed, (max_refused, max_div, max_yaw)) in (1..=3).zip(limits) {
+        let o = flight(seed, 0.1, true, true);
         println!(
             "seed {seed}: latency {:?} s, position fixes refused {}, divergences {}, largest yaw error after 100 s {:.2}°",
             o.latency_s, o.pos_rejected, o.divergences, o.worst_yaw_deg
@@ -88,5 +114,47 @@ fn a_latency_found_on_banked_turns_is_unbiased() {
             o.pos_rejected
         );
         assert!(o.divergences <= max_div, "seed {seed}: {}", o.divergences);
+        assert!(
+            o.worst_yaw_deg < max_yaw,
+            "seed {seed}: {}",
+            o.worst_yaw_deg
+        );
+    }
+}
+
+#[test]
+fn the_time_offset_state_switches_itself_on_and_holds_the_heading_through_the_turns() {
+    // The mismatch study's latency cells (5 Hz, 0.5 m fixes, stamps 0.2 s late): the velocity's time
+    // of validity is never determined against 0.5 m positions, so the estimator never applies a
+    // latency, and the first turn, flown with the fixes 0.2 s off, used to throw the heading away
+    // (all 31 runs of the cell lost it). The time-offset state, on by itself above 5 m/s, takes it.
+    // Measured (seeds 1–3): with the state (on at the first fix above 5 m/s) it ends at +0.2007 /
+    // +0.2020 / +0.2026 s, the largest yaw error after 100 s is 0.31 / 0.76 / 0.23°, divergences
+    // 1 / 2 / 2; without it the heading ends 180° off (10 / 15 / 11 divergences).
+    for seed in 1..=3 {
+        let on = flight(seed, 0.2, false, true);
+        let off = flight(seed, 0.2, false, false);
+        println!(
+            "seed {seed}: state on: started {}, time offset {:?} s, applied latency {:+.4} s, largest yaw error after 100 s {:.2}°, divergences {}; off: {:.2}°, divergences {}",
+            on.time_offset_started,
+            on.time_offset_s,
+            on.applied_s,
+            on.worst_yaw_deg,
+            on.divergences,
+            off.worst_yaw_deg,
+            off.divergences
+        );
+        assert_eq!(on.time_offset_started, 1, "seed {seed}");
+        assert!(on.applied_s.abs() < 1e-9, "seed {seed}: {}", on.applied_s);
+        assert!(off.time_offset_s.is_none(), "seed {seed}");
+        let dt = on.time_offset_s.expect("the state is on");
+        assert!((dt - 0.2).abs() < 0.005, "seed {seed}: {dt}");
+        assert!(on.divergences <= 3, "seed {seed}: {}", on.divergences);
+        assert!(on.worst_yaw_deg < 1.0, "seed {seed}: {}", on.worst_yaw_deg);
+        assert!(
+            off.worst_yaw_deg > 10.0,
+            "seed {seed}: {}",
+            off.worst_yaw_deg
+        );
     }
 }

@@ -401,13 +401,28 @@ impl<const N: usize> Eskf<N> {
             (c + 2, lever_m),
             (c + 3, lever_m),
         ] {
-            for j in 0..N {
-                self.p[(k, j)] = 0.0;
-                self.p[(j, k)] = 0.0;
-            }
-            self.p[(k, k)] = s * s;
+            self.set_uncorrelated_sigma(k, s);
         }
         self.apply_floors();
+    }
+
+    /// Starts the time-offset state (no-op without the calibration block): 1-σ `s` [s], uncorrelated
+    /// with the rest; the lever-arm states keep what they have.
+    pub fn set_time_offset_sigma(&mut self, s: f64) {
+        if !Self::HAS_CAL {
+            return;
+        }
+        self.flush_covariance();
+        self.set_uncorrelated_sigma(idx::cal(N), s);
+        self.apply_floors();
+    }
+
+    fn set_uncorrelated_sigma(&mut self, k: usize, s: f64) {
+        for j in 0..N {
+            self.p[(k, j)] = 0.0;
+            self.p[(j, k)] = 0.0;
+        }
+        self.p[(k, k)] = s * s;
     }
 
     /// 1-σ of the calibration states (time offset [s], lever-arm correction [m]), if present.

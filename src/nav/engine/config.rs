@@ -149,11 +149,22 @@ impl Default for NhcConfig {
     }
 }
 
-/// Optional filter states that estimate the installation in flight (both off by default).
+/// The speed from which the time-offset state switches itself on by default [m/s].
+pub const TIME_OFFSET_FROM_SPEED_MPS: f64 = 5.0;
+
+/// Optional filter states that estimate the installation in flight: the time offset switches itself
+/// on once the vehicle moves fast enough to show it (by default); the lever arm is off by default.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CalibStates {
-    /// Estimate the GNSS–IMU time offset left after the configured and estimated latency.
+    /// Estimate the GNSS–IMU time offset left after the configured and estimated latency from the
+    /// start.
     pub time_offset: bool,
+    /// Otherwise, switch the time-offset state on once the filter's horizontal speed reaches this
+    /// [m/s] (`None`: never), unless the velocity random walk in force (spec or measured vibration)
+    /// exceeds 2 m/s/√h. Below that speed a timing error of 0.1 s is centimetres, which GNSS noise
+    /// and a walker's sideslip hide, while in a tight turn it trades against the heading (a·δt
+    /// against v·δψ); above it every turn and speed change shows it.
+    pub time_offset_from_speed_mps: Option<f64>,
     /// Estimate a correction to the configured antenna lever arm.
     pub lever_arm: bool,
     /// Initial 1-σ of the time offset [s] and of the lever-arm correction per axis [m].
@@ -165,8 +176,9 @@ pub struct CalibStates {
 }
 
 impl CalibStates {
+    /// Whether the filter carries the calibration block (from the start or switched on later).
     pub fn any(&self) -> bool {
-        self.time_offset || self.lever_arm
+        self.time_offset || self.time_offset_from_speed_mps.is_some() || self.lever_arm
     }
 }
 
@@ -174,6 +186,7 @@ impl Default for CalibStates {
     fn default() -> Self {
         CalibStates {
             time_offset: false,
+            time_offset_from_speed_mps: Some(TIME_OFFSET_FROM_SPEED_MPS),
             lever_arm: false,
             // A receiver pipeline or a USB adapter adds up to ~0.2 s; an installer's tape measure
             // is good to a few decimetres.
@@ -345,6 +358,8 @@ pub struct EngineStats {
     /// Non-holonomic constraint updates.
     pub nhc_accepted: u64,
     pub nhc_rejected: u64,
+    /// Times the time-offset state switched itself on (`calib.time_offset_from_speed_mps`).
+    pub time_offset_started: u64,
     pub resets: u64,
     /// IMU gaps longer than `max_imu_gap_s` (coasted with inflated covariance, or re-initialized).
     pub imu_long_gaps: u64,

@@ -85,6 +85,9 @@ impl Filter {
     pub fn set_calibration_sigma(&mut self, time_offset_s: f64, lever_m: f64) {
         with_filter!(self, f => f.set_calibration_sigma(time_offset_s, lever_m))
     }
+    pub fn set_time_offset_sigma(&mut self, s: f64) {
+        with_filter!(self, f => f.set_time_offset_sigma(s))
+    }
     /// 1-σ of the calibration states (time offset [s], lever-arm correction [m]), if present.
     pub fn calibration_std(&self) -> Option<(f64, Vector3<f64>)> {
         with_filter!(self, f => f.calibration_std())

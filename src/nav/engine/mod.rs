@@ -107,9 +107,17 @@ pub struct Engine {
     /// The IMU latency applied: GNSS fixes move this much later onto the IMU's time line, and the
     /// solution's time of validity this much earlier [s]. Follows the estimate at a bounded rate.
     latency_s: f64,
+    /// The time-offset state is estimating (configured so, or switched on by the speed).
+    time_offset_on: bool,
 }
 
 const PENDING_MAX: usize = 64;
+/// The time-offset state does not switch itself on above this velocity random walk (the spec's or
+/// the measured vibration's, whichever is larger) [m/s/√h].
+/// Between the simulator's clean mid-grade MEMS (0.06) and the 1–3 m/s² vibration cells of the
+/// mismatch study (5–15). On the car drive the measured vibration starts near 3.8; the state
+/// switches on later, on a quieter stretch, and ends within 0.001 s of zero.
+const TIME_OFFSET_MAX_VRW_MPS_PER_SQRT_H: f64 = 2.0;
 /// Update reports kept for [`Engine::take_reports`].
 pub const REPORTS_MAX: usize = 256;
 /// Two times closer than this are the same instant [s].
@@ -137,7 +145,7 @@ impl Engine {
             monitor: None,
             vib: VibrationMeter::new(cfg.vibration),
             adapter: Adapter::new(cfg.adapt),
-            base_model: base_model(&cfg),
+            base_model: base_model(&cfg, cfg.calib.time_offset),
             degraded_until_fix: false,
             init_t0: None,
             restart_in_motion: false,
@@ -147,6 +155,7 @@ impl Engine {
             model_dirty: true,
             timing: TimingEstimator::new(cfg.timing),
             latency_s: 0.0,
+            time_offset_on: cfg.calib.time_offset,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -228,7 +237,7 @@ impl Engine {
     fn init_calibration(&self, f: &mut Filter) {
         let c = &self.cfg.calib;
         f.set_calibration_sigma(
-            if c.time_offset {
+            if self.time_offset_on {
                 c.time_offset_sigma_s
             } else {
                 0.0
@@ -355,6 +364,40 @@ impl Engine {
         self.push_imu_timeline(inc, raw)
     }
 
+    /// Switches the time-offset state on once the filter moves at the configured speed on an
+    /// accelerometer that does not shake (the state's σ from the config, no correlation yet; its
+    /// random walk from now on).
+    fn maybe_start_time_offset(&mut self) {
+        if self.time_offset_on {
+            return;
+        }
+        let (Some(v_min), Phase::Running(f)) =
+            (self.cfg.calib.time_offset_from_speed_mps, &mut self.phase)
+        else {
+            return;
+        };
+        let v = f.nav().v_n;
+        if v.x.hypot(v.y) < v_min {
+            return;
+        }
+        // Not on a shaking accelerometer: in a turn the offset's a·δt and the heading's v·δψ are
+        // told apart only by the velocity error a heading error builds up over the turn, which a large
+        // velocity random walk hides — with the state on, the mismatch study's 3–5 m/s² vibration
+        // left the position 4–6 times overconfident and the heading 3–4 times worse.
+        let q_max = effective_model(&self.base_model, &self.vib)
+            .q_accel
+            .iter()
+            .fold(0.0f64, |m, q| m.max(*q));
+        if q_max.sqrt() * 60.0 > TIME_OFFSET_MAX_VRW_MPS_PER_SQRT_H {
+            return;
+        }
+        f.set_time_offset_sigma(self.cfg.calib.time_offset_sigma_s);
+        self.time_offset_on = true;
+        self.base_model = base_model(&self.cfg, true);
+        self.model_dirty = true;
+        self.stats.time_offset_started += 1;
+    }
+
     /// Stretches an increment that does not start where the last one ended over the gap (coasting on
     /// its own mean rates).
     fn coast_scale(&mut self, inc: &mut ImuIncrement, gap: f64) {
@@ -422,6 +465,8 @@ impl Engine {
         self.motion_start = false;
         // The IMU's old time line is gone; the latency found on it is kept until a new estimate.
         self.timing = TimingEstimator::new(self.cfg.timing);
+        self.time_offset_on = self.cfg.calib.time_offset;
+        self.base_model = base_model(&self.cfg, self.time_offset_on);
     }
 
     fn push_imu_timeline(&mut self, mut inc: ImuIncrement, raw: &ImuIncrement) -> Option<Solution> {
@@ -795,11 +840,12 @@ impl Engine {
     }
 }
 
-/// The spec's process model, with the calibration states' random walks (0 where switched off).
-fn base_model(cfg: &EngineConfig) -> ProcessModel {
+/// The spec's process model, with the calibration states' random walks (0 where switched off or not
+/// yet on).
+fn base_model(cfg: &EngineConfig, time_offset_on: bool) -> ProcessModel {
     let mut m = ProcessModel::from_spec(&cfg.imu);
     let c = &cfg.calib;
-    m.q_time_offset = if c.time_offset {
+    m.q_time_offset = if time_offset_on {
         c.time_offset_rw.powi(2)
     } else {
         0.0

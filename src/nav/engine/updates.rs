@@ -194,6 +194,7 @@ impl Engine {
         let level_yaw = self.level_yaw();
         let tilt_sigma = self.start_tilt_sigma();
         let mut done: Vec<UpdateReport> = Vec::new();
+        self.maybe_start_time_offset();
         if let Phase::Aligning(a) = &mut self.phase {
             let (reps, handover) = a.on_fix(&fix, &std_p, &std_v);
             done.extend(reps);
