@@ -20,6 +20,8 @@
 use serde::{Deserialize, Serialize};
 
 pub mod frames;
+#[cfg(feature = "recording")]
+pub mod recording;
 pub mod solution;
 
 /// Major version of the message layouts below: bumped on any change an older decoder cannot read.

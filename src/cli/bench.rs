@@ -1,9 +1,10 @@
 //! `navfuse bench`: replay throughput and memory, printed as figures (medians of repeated runs).
 //!
-//! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS, 15 states), as the design
-//!    target states it.
-//!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring), and
-//!    once given with the time-offset and lever-arm states (19 states).
+//! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS), the default filter (19
+//!    states: it carries the time-offset state, which switches itself on).
+//!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring), once
+//!    given without the calibration block (15 states: what that state costs, in the same run), and
+//!    once given with the time-offset and lever-arm states on from the start.
 //! 2. The full replay from CSV files (parsing included, no solution written).
 //! 3. Peak memory of `navfuse replay` on a log and on one four times as long, each in a child process.
 
@@ -71,7 +72,7 @@ fn child_replay(dir: &Path, extra: &[&std::ffi::OsStr]) -> anyhow::Result<(f64, 
 pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     let repeat = repeat.max(1);
     println!(
-        "navfuse bench: {seconds:.0} s survey flight, IMU 200 Hz, GNSS 10 Hz, 15-state filter, mid-grade MEMS"
+        "navfuse bench: {seconds:.0} s survey flight, IMU 200 Hz, GNSS 10 Hz, mid-grade MEMS, the default filter (19 states: the time-offset state switches itself on)"
     );
     let (sc, f) = bench_flight(seconds, 200.0)?;
     let given = engine_config_for_sim(&f.traj, &ImuSpec::mems_mid_grade(), &sc.gnss, 5.0, 5.0, 1);
@@ -79,7 +80,11 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     if let InitMethod::Level(y) = &mut unknown.init.method {
         *y = YawInit::Unknown(AlignConfig::default());
     }
-    // The calibration states on (19 states): what `filter.time_offset_state` costs.
+    // Without the calibration block (15 states, `time_offset_state_auto = false`): what the
+    // time-offset state that switches itself on costs.
+    let mut plain = given;
+    plain.calib.time_offset_from_speed_mps = None;
+    // Both calibration states on from the start (19 states).
     let mut calib = given;
     calib.calib.time_offset = true;
     calib.calib.lever_arm = true;
@@ -88,7 +93,8 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     for (label, cfg) in [
         ("heading given", &given),
         ("heading unknown", &unknown),
-        ("given, 19 states", &calib),
+        ("given, 15 states", &plain),
+        ("given, both calib", &calib),
     ] {
         let mut rates = Vec::new();
         for _ in 0..repeat {
@@ -104,7 +110,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
             engine_given = m;
         }
         println!(
-            "  engine, {label:<16}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
+            "  engine, {label:<17}: median {:>10.0} IMU samples/s = {:.3} µs per sample  (min {:.0}, max {:.0}; {} runs of {} samples)",
             m,
             1e6 / m,
             rates.iter().cloned().fold(f64::INFINITY, f64::min),

@@ -531,7 +531,7 @@ fn replay_recording(
                     &rd.header.navigation_toml,
                 )?;
                 let mut fcfg = cfg.fuser_config()?;
-                fcfg.host_origin = rd.header.host_origin();
+                fcfg.host_origin = navfuse::fuse::record::host_origin(&rd.header);
                 fuser.insert(navfuse::fuse::Fuser::new(fcfg))
             }
         };

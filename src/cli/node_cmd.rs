@@ -223,20 +223,7 @@ pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
 
 /// The recording files of a file or a directory (name order).
 pub fn recording_files(p: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    if p.is_dir() {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(p)
-            .with_context(|| format!("cannot read {}", p.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "nfrec"))
-            .collect();
-        v.sort();
-        if v.is_empty() {
-            bail!("{}: no .nfrec files", p.display());
-        }
-        Ok(v)
-    } else {
-        Ok(vec![p.to_path_buf()])
-    }
+    Ok(navfuse::fuse::record::recording_files(p)?)
 }
 
 /// Every record of a recording (all its files) and its header.
@@ -319,7 +306,7 @@ pub fn replay_recording(a: RecordingArgs) -> anyhow::Result<()> {
     let cfg = LoadedNode::from_texts(&header.config_toml, &header.navigation_toml)
         .context("the configuration stored in the recording")?;
     let mut fcfg = cfg.fuser_config()?;
-    fcfg.host_origin = header.host_origin();
+    fcfg.host_origin = navfuse::fuse::record::host_origin(&header);
     let mut fuser = Fuser::new(fcfg);
     let mut csv = match &a.out {
         Some(p) => {

@@ -223,7 +223,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
             )
             .context("the configuration stored in the recording")?;
             let mut fuser = node.fuser_config()?;
-            fuser.host_origin = header.host_origin();
+            fuser.host_origin = navfuse::fuse::record::host_origin(&header);
             (
                 node.navigation.clone(),
                 Source::Recording {

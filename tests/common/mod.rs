@@ -189,7 +189,7 @@ pub fn replay(dir: &Path) -> BTreeMap<u64, Vec<u8>> {
             )
             .unwrap();
             let mut fcfg = cfg.fuser_config().unwrap();
-            fcfg.host_origin = rd.header.host_origin();
+            fcfg.host_origin = navfuse::fuse::record::host_origin(&rd.header);
             navfuse::fuse::Fuser::new(fcfg)
         });
         while let Some(r) = rd.next_record().unwrap() {

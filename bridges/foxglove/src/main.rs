@@ -1,5 +1,6 @@
-//! navfuse → Foxglove: a solution CSV (the layout of ../shared/FORMATS.md), or a live node's topics
-//! (`--node`, see `live.rs`), as an MCAP file with
+//! navfuse → Foxglove: a solution CSV (the layout of ../shared/FORMATS.md), a live node's topics
+//! (`--node`, see `live.rs`), or a node's raw recording (`--recording`, see `recording.rs`), as an
+//! MCAP file with
 //! Foxglove's well-known schemas (JSON encoding), so that Foxglove opens a flight with no custom code.
 //!
 //! Channels:
@@ -23,6 +24,7 @@
 //! for GNSS-timed logs).
 
 mod live;
+mod recording;
 mod schemas;
 
 use mcap::records::MessageHeader;
@@ -33,7 +35,8 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter};
 
 const USAGE: &str = "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]\n       \
-navfuse-export --node NAME [--connect ENDPOINT]… [--zenoh-config FILE] [--count N] --mcap OUT.mcap";
+navfuse-export --node NAME [--connect ENDPOINT]… [--zenoh-config FILE] [--count N] --mcap OUT.mcap\n       \
+navfuse-export --recording DIR|FILE --mcap OUT.mcap";
 
 /// A CSV row as a JSON object: numbers where a field parses as a finite number, text otherwise
 /// (`mode`), null where empty.
@@ -290,15 +293,16 @@ fn main() {
         eprintln!("{USAGE}");
         std::process::exit(2);
     };
-    let r = match (get("--solution"), get("--node")) {
-        (Some(sol), None) => run(
+    let r = match (get("--solution"), get("--node"), get("--recording")) {
+        (None, None, Some(rec)) => recording::run(&rec, &out),
+        (Some(sol), None, None) => run(
             &sol,
             &out,
             get("--imu").as_deref(),
             get("--gnss").as_deref(),
         )
         .map(|(rows, bad)| format!("{rows} rows ({bad} skipped) → {out}")),
-        (None, Some(node)) => {
+        (None, Some(node), None) => {
             let connect = args
                 .windows(2)
                 .filter(|p| p[0] == "--connect")
@@ -321,7 +325,9 @@ fn main() {
                 }),
             }
         }
-        _ => Err(format!("give --solution FILE or --node NAME\n{USAGE}")),
+        _ => Err(format!(
+            "give one of --solution FILE, --node NAME, --recording DIR|FILE\n{USAGE}"
+        )),
     };
     match r {
         Ok(m) => eprintln!("navfuse-export: {m}"),

@@ -4,6 +4,8 @@
 //! (ENU world, FLU base_link) checked on known roll, pitch and yaw. Skips (with a message) when the
 //! package is missing, unless NAVFUSE_REQUIRE_OPTIONAL is set (`.ci/run` installs it).
 
+mod common;
+
 use std::io::Write;
 use std::process::Command;
 
@@ -31,16 +33,7 @@ fn solution_csv(path: &std::path::Path) {
 
 #[test]
 fn python_mcap_reads_foxglove_schemas_with_the_pose_s_fields() {
-    let have = Command::new("python3")
-        .args(["-c", "import mcap.reader"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !have {
-        assert!(
-            std::env::var_os("NAVFUSE_REQUIRE_OPTIONAL").is_none(),
-            "the Python mcap package is required here (NAVFUSE_REQUIRE_OPTIONAL is set)"
-        );
-        eprintln!("SKIPPED: the Python package mcap is not installed (pip install mcap)");
+    if !common::have_python_mcap() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
