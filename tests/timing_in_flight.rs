@@ -99,7 +99,7 @@ fn a_latency_found_on_banked_turns_is_unbiased() {
     // refused, 14 divergences, the heading lost (180° off).
     // Per seed: (refused position fixes, divergences, largest yaw error [deg]) allowed, a little above
     // the measured.
-    let limits = [(8, 3, 1.2), (5, 2, 2.6), (6, 2, 1.5)];
+    let limits = [(8, 3, 1.0), (5, 2, 2.4), (6, 2, 1.3)];
     for (seed, (max_refused, max_div, max_yaw)) in (1..=3).zip(limits) {
         let o = flight(seed, 0.1, true, true);
         println!(
@@ -131,7 +131,10 @@ fn the_time_offset_state_switches_itself_on_and_holds_the_heading_through_the_tu
     // Measured (seeds 1–3): with the state (on at the first fix above 5 m/s) it ends at +0.2007 /
     // +0.2020 / +0.2026 s, the largest yaw error after 100 s is 0.31 / 0.76 / 0.23°, divergences
     // 1 / 2 / 2; without it the heading ends 180° off (10 / 15 / 11 divergences).
-    for seed in 1..=3 {
+    // Per seed: (divergences, largest yaw error [deg]) allowed with the state, a little above the
+    // measured.
+    let limits = [(2, 0.45), (3, 1.0), (3, 0.35)];
+    for (seed, (max_div, max_yaw)) in (1..=3).zip(limits) {
         let on = flight(seed, 0.2, false, true);
         let off = flight(seed, 0.2, false, false);
         println!(
@@ -149,8 +152,12 @@ fn the_time_offset_state_switches_itself_on_and_holds_the_heading_through_the_tu
         assert!(off.time_offset_s.is_none(), "seed {seed}");
         let dt = on.time_offset_s.expect("the state is on");
         assert!((dt - 0.2).abs() < 0.005, "seed {seed}: {dt}");
-        assert!(on.divergences <= 3, "seed {seed}: {}", on.divergences);
-        assert!(on.worst_yaw_deg < 1.0, "seed {seed}: {}", on.worst_yaw_deg);
+        assert!(on.divergences <= max_div, "seed {seed}: {}", on.divergences);
+        assert!(
+            on.worst_yaw_deg < max_yaw,
+            "seed {seed}: {}",
+            on.worst_yaw_deg
+        );
         assert!(
             off.worst_yaw_deg > 10.0,
             "seed {seed}: {}",

@@ -221,11 +221,6 @@ pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
     })
 }
 
-/// The recording files of a file or a directory (name order).
-pub fn recording_files(p: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    Ok(navfuse::fuse::record::recording_files(p)?)
-}
-
 /// Every record of a recording (all its files) and its header.
 pub fn read_recording(
     p: &Path,
@@ -233,7 +228,7 @@ pub fn read_recording(
     let mut header = None;
     let mut recs = Vec::new();
     let mut torn = false;
-    for f in recording_files(p)? {
+    for f in navfuse::fuse::record::recording_files(p)? {
         let file =
             std::fs::File::open(&f).with_context(|| format!("cannot open {}", f.display()))?;
         let mut rd = RecordingReader::new(std::io::BufReader::new(file))

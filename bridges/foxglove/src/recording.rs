@@ -75,6 +75,48 @@ fn header_metadata(h: &RecordingHeader) -> Metadata {
     }
 }
 
+/// The channels of a recording, made from its first file's header.
+struct Channels {
+    header: RecordingHeader,
+    /// One per port (index = the header's port list).
+    raw: Vec<u16>,
+    events: u16,
+    /// Next sequence number per raw channel, then the events channel's.
+    seq: Vec<u32>,
+}
+
+impl Channels {
+    fn add<W: Write + Seek>(
+        w: &mut mcap::Writer<W>,
+        header: RecordingHeader,
+    ) -> Result<Self, mcap::McapError> {
+        w.write_metadata(&header_metadata(&header))?;
+        let rs = w.add_schema("navfuse.RawBytes", "jsonschema", &raw_schema())?;
+        let raw = header
+            .ports
+            .iter()
+            .map(|p| {
+                let pm: BTreeMap<String, String> = [
+                    ("kind".to_string(), p.kind.clone()),
+                    ("protocol".to_string(), p.protocol.clone()),
+                    ("path".to_string(), p.path.clone()),
+                ]
+                .into();
+                w.add_channel(rs, &format!("/navfuse/raw/{}", p.name), "json", &pm)
+            })
+            .collect::<Result<Vec<u16>, _>>()?;
+        let es = w.add_schema("navfuse.PortEvent", "jsonschema", &event_schema())?;
+        let events = w.add_channel(es, "/navfuse/raw/events", "json", &BTreeMap::new())?;
+        let seq = vec![0; raw.len() + 1];
+        Ok(Channels {
+            header,
+            raw,
+            events,
+            seq,
+        })
+    }
+}
+
 /// Writes every file of the recording at `path` into `w`.
 pub fn export<W: Write + Seek>(
     w: &mut mcap::Writer<W>,
@@ -82,60 +124,29 @@ pub fn export<W: Write + Seek>(
 ) -> Result<RecordingCounts, String> {
     let files = recording_files(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let e = |x: mcap::McapError| x.to_string();
-    let md = BTreeMap::new();
     let mut c = RecordingCounts::default();
-    // Channels are made from the first file's header; a later file's ports must be the same.
-    let mut chans: Option<(RecordingHeader, Vec<u16>, u16)> = None;
-    let mut seq: Vec<u32> = Vec::new();
+    let mut chans: Option<Channels> = None;
     for f in &files {
         let file =
             std::fs::File::open(f).map_err(|x| format!("cannot open {}: {x}", f.display()))?;
         let mut rd = RecordingReader::new(BufReader::new(file))
             .map_err(|x| format!("{}: {x}", f.display()))?;
-        let (header, ports, events) = match &chans {
-            Some((h, p, ev)) => {
-                if rd.header.ports != h.ports {
-                    return Err(format!(
-                        "{}: its ports differ from the first file's (not one recording)",
-                        f.display()
-                    ));
-                }
-                (h.clone(), p.clone(), *ev)
+        let ch = match &mut chans {
+            Some(ch) if rd.header.ports != ch.header.ports => {
+                return Err(format!(
+                    "{}: its ports differ from the first file's (not one recording)",
+                    f.display()
+                ));
             }
+            Some(ch) => ch,
             None => {
-                let h = rd.header.clone();
-                w.write_metadata(&header_metadata(&h)).map_err(e)?;
-                let rs = w
-                    .add_schema("navfuse.RawBytes", "jsonschema", &raw_schema())
-                    .map_err(e)?;
-                let mut ports = Vec::new();
-                for p in &h.ports {
-                    let pm: BTreeMap<String, String> = [
-                        ("kind".to_string(), p.kind.clone()),
-                        ("protocol".to_string(), p.protocol.clone()),
-                        ("path".to_string(), p.path.clone()),
-                    ]
-                    .into();
-                    ports.push(
-                        w.add_channel(rs, &format!("/navfuse/raw/{}", p.name), "json", &pm)
-                            .map_err(e)?,
-                    );
-                }
-                let es = w
-                    .add_schema("navfuse.PortEvent", "jsonschema", &event_schema())
-                    .map_err(e)?;
-                let ev = w
-                    .add_channel(es, "/navfuse/raw/events", "json", &md)
-                    .map_err(e)?;
-                c.data = vec![0; ports.len()];
-                seq = vec![0; ports.len() + 1];
-                chans = Some((h.clone(), ports.clone(), ev));
-                (h, ports, ev)
+                let ch = Channels::add(w, rd.header.clone()).map_err(e)?;
+                c.data = vec![0; ch.raw.len()];
+                chans.insert(ch)
             }
         };
         c.files += 1;
-        let origin = header.host_realtime_origin_ns;
-        let name = |port: u8| header.ports.get(port as usize).map(|p| p.name.as_str());
+        let origin = ch.header.host_realtime_origin_ns;
         loop {
             let r = match rd.next_record() {
                 Ok(Some(r)) => r,
@@ -151,23 +162,23 @@ pub fn export<W: Write + Seek>(
                     break;
                 }
             };
-            let (ch, k, msg) = match &r {
+            let (channel_id, k, msg) = match &r {
                 Record::Data {
                     port,
                     t_host_ns,
                     bytes,
                 } => {
-                    let Some(n) = name(*port) else {
+                    let k = *port as usize;
+                    let Some(p) = ch.header.ports.get(k) else {
                         c.unknown_port += 1;
                         continue;
                     };
-                    let p = &header.ports[*port as usize];
-                    c.data[*port as usize] += 1;
+                    c.data[k] += 1;
                     c.bytes += bytes.len() as u64;
-                    let m = json!({"port": n, "kind": p.kind, "protocol": p.protocol,
+                    let m = json!({"port": p.name, "kind": p.kind, "protocol": p.protocol,
                         "t_host_ns": t_host_ns,
                         "data": base64::engine::general_purpose::STANDARD.encode(bytes)});
-                    (ports[*port as usize], *port as usize, m)
+                    (ch.raw[k], k, m)
                 }
                 Record::PortLost { port, t_host_ns } | Record::PortRestored { port, t_host_ns } => {
                     let ev = if matches!(r, Record::PortLost { .. }) {
@@ -176,9 +187,10 @@ pub fn export<W: Write + Seek>(
                         "restored"
                     };
                     c.events += 1;
-                    let m = json!({"port": name(*port).unwrap_or("?"), "event": ev,
+                    let name = ch.header.ports.get(*port as usize).map(|p| p.name.as_str());
+                    let m = json!({"port": name.unwrap_or("?"), "event": ev,
                         "t_host_ns": t_host_ns});
-                    (events, ports.len(), m)
+                    (ch.events, ch.raw.len(), m)
                 }
                 Record::Tick { .. } => {
                     c.ticks += 1;
@@ -189,15 +201,15 @@ pub fn export<W: Write + Seek>(
             let data = serde_json::to_vec(&msg).map_err(|x| x.to_string())?;
             w.write_to_known_channel(
                 &MessageHeader {
-                    channel_id: ch,
-                    sequence: seq[k],
+                    channel_id,
+                    sequence: ch.seq[k],
                     log_time: t,
                     publish_time: t,
                 },
                 &data,
             )
             .map_err(e)?;
-            seq[k] = seq[k].wrapping_add(1);
+            ch.seq[k] = ch.seq[k].wrapping_add(1);
         }
     }
     Ok(c)
