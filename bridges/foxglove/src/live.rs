@@ -1,15 +1,22 @@
-//! Records a node's topics as they are published (`--node NAME`): its poses (the pose channels of
-//! `schemas.rs` and every field on `/navfuse/pose/wire`), its 1 Hz health on `/navfuse/health` and
-//! its heading on `/navfuse/heading`, each message as JSON of the navfuse-proto type. A recording
-//! (`navfuse run --config` of a replay config) replays into a node, so this also exports a recording
-//! with the health the node computed for it.
+//! A node's topics as they are published (`--node NAME`), recorded into an MCAP file (`--mcap`),
+//! served live to Foxglove over its WebSocket protocol (`--ws HOST:PORT`, the Foxglove SDK's server,
+//! subprotocol `foxglove.sdk.v1`), or both: its poses (the pose channels of `schemas.rs` and every
+//! field on `/navfuse/pose/wire`), its 1 Hz health on `/navfuse/health` and its heading on
+//! `/navfuse/heading`, each message as JSON of the navfuse-proto type, serialized once for both
+//! sinks. A recording (`navfuse run --config` of a replay config) replays into a node, so this also
+//! exports or shows a recording with the health the node computed for it.
+//!
+//! The WebSocket sends a channel's messages only to the clients subscribed to it; a slow client's
+//! queue drops its oldest messages (the SDK's backlog), so a viewer never holds the bridge back.
+//!
+//! On exit the server waits 0.25 s for its clients' queues to drain before closing them.
 //!
 //! Times: `log_time` is the message's own stamp on the node host's CLOCK_REALTIME
 //! (`t_host_unix_ns`: a pose's time of validity, a health report's time), `publish_time` the arrival
 //! here. Runs until `--count` poses, Ctrl-C or SIGTERM, then finishes the file (summary and index),
 //! so a recording stopped by a signal is complete.
 
-use crate::schemas::{PoseChannels, any_object_schema, pose_messages};
+use crate::schemas::{any_object_schema, pose_channel_specs, pose_messages};
 use mcap::records::MessageHeader;
 use navfuse_proto::frames::enu_flu;
 use navfuse_proto::solution::PoseFilter;
@@ -17,13 +24,21 @@ use navfuse_proto::{Heading, Health, Versioned, keys};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
+use std::sync::Arc;
+
+/// How long the WebSocket's clients are given to receive what is queued for them before the
+/// server closes (a 100 Hz pose stream's queue drains in well under a millisecond on a LAN).
+const WS_DRAIN_MS: u64 = 250;
 
 pub struct LiveArgs {
     pub node: String,
     pub connect: Vec<String>,
     pub zenoh_config: Option<String>,
     pub count: u64,
-    pub out: String,
+    /// The MCAP file to write, if any.
+    pub out: Option<String>,
+    /// `HOST:PORT` of the Foxglove WebSocket server, if any (port 0: any free port).
+    pub ws: Option<String>,
 }
 
 fn zenoh_config(file: Option<&str>, connect: &[String]) -> Result<zenoh::Config, String> {
@@ -60,28 +75,112 @@ pub struct Counts {
     pub skipped: u64,
 }
 
+/// One channel in each sink that is open.
+struct Channel {
+    mcap: Option<u16>,
+    ws: Option<Arc<foxglove::RawChannel>>,
+    seq: u32,
+}
+
+/// Where the messages go: the MCAP file, the WebSocket server's context, or both.
+struct Sinks {
+    mcap: Option<(mcap::Writer<BufWriter<std::fs::File>>, String)>,
+    ws: Option<Arc<foxglove::Context>>,
+    channels: Vec<Channel>,
+}
+
+impl Sinks {
+    /// A JSON channel on `topic` with the schema `name` in every sink: its index for `put`.
+    fn add(&mut self, name: &str, schema: Vec<u8>, topic: &str) -> Result<usize, String> {
+        let mcap = match &mut self.mcap {
+            Some((w, out)) => {
+                let e = |x: mcap::McapError| format!("{out}: {x}");
+                let s = w.add_schema(name, "jsonschema", &schema).map_err(e)?;
+                Some(
+                    w.add_channel(s, topic, "json", &BTreeMap::new())
+                        .map_err(e)?,
+                )
+            }
+            None => None,
+        };
+        let ws = match &self.ws {
+            Some(ctx) => Some(
+                foxglove::ChannelBuilder::new(topic)
+                    .context(ctx)
+                    .message_encoding("json")
+                    .schema(foxglove::Schema::new(name, "jsonschema", schema))
+                    .build_raw()
+                    .map_err(|x| format!("WebSocket channel {topic}: {x}"))?,
+            ),
+            None => None,
+        };
+        self.channels.push(Channel { mcap, ws, seq: 0 });
+        Ok(self.channels.len() - 1)
+    }
+
+    /// `m` on channel `ch`, stamped `log_ns` (ns since the Unix epoch).
+    fn put(&mut self, ch: usize, log_ns: u64, m: &Value) -> Result<(), String> {
+        let data = serde_json::to_vec(m).map_err(|x| x.to_string())?;
+        let c = &mut self.channels[ch];
+        c.seq = c.seq.wrapping_add(1);
+        if let (Some((w, out)), Some(id)) = (&mut self.mcap, c.mcap) {
+            let header = MessageHeader {
+                channel_id: id,
+                sequence: c.seq,
+                log_time: log_ns,
+                publish_time: unix_ns(),
+            };
+            w.write_to_known_channel(&header, &data)
+                .map_err(|x| format!("{out}: {x}"))?;
+        }
+        if let Some(ws) = &c.ws {
+            ws.log_with_meta(&data, foxglove::PartialMetadata::with_log_time(log_ns));
+        }
+        Ok(())
+    }
+
+    /// Finishes the MCAP file (summary and index).
+    fn finish(&mut self) -> Result<(), String> {
+        match &mut self.mcap {
+            Some((w, out)) => w.finish().map(|_| ()).map_err(|x| format!("{out}: {x}")),
+            None => Ok(()),
+        }
+    }
+}
+
+/// `HOST:PORT` → (host, port).
+fn host_port(a: &str) -> Result<(String, u16), String> {
+    a.rsplit_once(':')
+        .and_then(|(h, p)| Some((h.trim_matches(['[', ']']).to_string(), p.parse().ok()?)))
+        .filter(|(h, _)| !h.is_empty())
+        .ok_or_else(|| format!("--ws {a}: expected HOST:PORT (e.g. 127.0.0.1:8765)"))
+}
+
 pub fn run(a: &LiveArgs) -> Result<Counts, String> {
+    if a.out.is_none() && a.ws.is_none() {
+        return Err("give --mcap OUT.mcap, --ws HOST:PORT or both".into());
+    }
     let cfg = zenoh_config(a.zenoh_config.as_deref(), &a.connect)?;
-    let out = &a.out;
-    let file = std::fs::File::create(out).map_err(|e| format!("cannot create {out}: {e}"))?;
-    let mut w = mcap::Writer::new(BufWriter::new(file)).map_err(|e| format!("{out}: {e}"))?;
-    let e = |x: mcap::McapError| format!("{out}: {x}");
-    let pc = PoseChannels::add(&mut w).map_err(e)?;
-    let md = BTreeMap::new();
-    let mut channel = |schema: &str, topic: &str| -> Result<u16, String> {
-        let s = w
-            .add_schema(schema, "jsonschema", &any_object_schema())
-            .map_err(e)?;
-        w.add_channel(s, topic, "json", &md).map_err(e)
+    let ws_at = a.ws.as_deref().map(host_port).transpose()?;
+    let mcap = match &a.out {
+        Some(out) => {
+            let file =
+                std::fs::File::create(out).map_err(|e| format!("cannot create {out}: {e}"))?;
+            let w = mcap::Writer::new(BufWriter::new(file)).map_err(|e| format!("{out}: {e}"))?;
+            Some((w, out.clone()))
+        }
+        None => None,
     };
-    let wire_ch = channel("navfuse.Pose", "/navfuse/pose/wire")?;
-    let health_ch = channel("navfuse.Health", "/navfuse/health")?;
-    let heading_ch = channel("navfuse.Heading", "/navfuse/heading")?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
         .map_err(|x| format!("runtime: {x}"))?;
+    let mut sinks = Sinks {
+        mcap,
+        ws: None,
+        channels: Vec::new(),
+    };
     let node = a.node.clone();
     let count = a.count;
     let mut c = Counts {
@@ -91,6 +190,33 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
         skipped: 0,
     };
     let result = rt.block_on(async {
+        // The server first, so its context holds every channel before any client connects.
+        let server = match &ws_at {
+            Some((host, port)) => {
+                let ctx = foxglove::Context::new();
+                let s = foxglove::WebSocketServer::new()
+                    .name("navfuse-export")
+                    .context(&ctx)
+                    .bind(host.clone(), *port)
+                    .start()
+                    .await
+                    .map_err(|x| format!("--ws {host}:{port}: {x}"))?;
+                eprintln!(
+                    "navfuse-export: Foxglove WebSocket on ws://{host}:{} (open it in Foxglove: Open connection)",
+                    s.port()
+                );
+                sinks.ws = Some(ctx);
+                Some(s)
+            }
+            None => None,
+        };
+        let mut pose_ch = [0usize; 3];
+        for (ch, (name, schema, topic)) in pose_ch.iter_mut().zip(pose_channel_specs()) {
+            *ch = sinks.add(name, schema, topic)?;
+        }
+        let wire_ch = sinks.add("navfuse.Pose", any_object_schema(), "/navfuse/pose/wire")?;
+        let health_ch = sinks.add("navfuse.Health", any_object_schema(), "/navfuse/health")?;
+        let heading_ch = sinks.add("navfuse.Heading", any_object_schema(), "/navfuse/heading")?;
         let z = |x: zenoh::Error| format!("zenoh: {x}");
         let session = zenoh::open(cfg).await.map_err(z)?;
         let poses = session.declare_subscriber(keys::pose(&node)).await.map_err(z)?;
@@ -98,28 +224,18 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
         let heading = session.declare_subscriber(keys::heading(&node)).await.map_err(z)?;
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .map_err(|x| format!("signal: {x}"))?;
-        eprintln!("navfuse-export: recording navfuse/{node}/{{pose,health,heading}} → {out}");
+        let to = [a.out.clone(), a.ws.as_ref().map(|w| format!("ws {w}"))]
+            .into_iter()
+            .flatten()
+            .collect::<Vec<_>>()
+            .join(" and ");
+        eprintln!("navfuse-export: navfuse/{node}/{{pose,health,heading}} → {to}");
         let mut filter = PoseFilter::default();
         let mut origin = None;
-        let mut seq = [0u32; 3];
-        let mut put = |w: &mut mcap::Writer<_>, ch: u16, k: usize, log_ns: u64, m: &Value| {
-            let data = serde_json::to_vec(m).map_err(|x| x.to_string())?;
-            seq[k] = seq[k].wrapping_add(1);
-            w.write_to_known_channel(
-                &MessageHeader {
-                    channel_id: ch,
-                    sequence: seq[k],
-                    log_time: log_ns,
-                    publish_time: unix_ns(),
-                },
-                &data,
-            )
-            .map_err(|x| format!("{out}: {x}"))
-        };
-        loop {
+        let looped = loop {
             tokio::select! {
                 s = poses.recv_async() => {
-                    let Ok(s) = s else { break };
+                    let Ok(s) = s else { break Ok(()) };
                     let (p, r) = match filter.accept(&s.payload().to_bytes()) {
                         Ok(x) => x,
                         Err(reason) => {
@@ -132,22 +248,25 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
                     let t = p.t_host_unix_ns;
                     let q = enu_flu(&p.q_nb.map(f64::from));
                     let msgs = pose_messages(&stamp_ns(t), [r.lat_deg, r.lon_deg, r.alt_m], q, r.std_ned_m, &mut origin);
-                    for (ch, m) in [pc.location, pc.pose, pc.tf].into_iter().zip(&msgs) {
-                        put(&mut w, ch, 0, t, m)?;
-                    }
                     let wire = serde_json::to_value(p).map_err(|x| x.to_string())?;
-                    put(&mut w, wire_ch, 0, t, &wire)?;
+                    let put = pose_ch.iter().zip(&msgs).chain([(&wire_ch, &wire)])
+                        .try_for_each(|(ch, m)| sinks.put(*ch, t, m));
+                    if let Err(x) = put {
+                        break Err(x);
+                    }
                     c.poses += 1;
                     if count > 0 && c.poses >= count {
-                        break;
+                        break Ok(());
                     }
                 }
                 s = health.recv_async() => {
-                    let Ok(s) = s else { break };
+                    let Ok(s) = s else { break Ok(()) };
                     match Health::decode(&s.payload().to_bytes()) {
                         Ok(h) => {
                             let v = serde_json::to_value(&h).map_err(|x| x.to_string())?;
-                            put(&mut w, health_ch, 1, h.t_host_unix_ns, &v)?;
+                            if let Err(x) = sinks.put(health_ch, h.t_host_unix_ns, &v) {
+                                break Err(x);
+                            }
                             c.health += 1;
                         }
                         Err(x) => {
@@ -157,26 +276,34 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
                     }
                 }
                 s = heading.recv_async() => {
-                    let Ok(s) = s else { break };
+                    let Ok(s) = s else { break Ok(()) };
                     match Heading::decode(&s.payload().to_bytes()) {
                         Ok(h) => {
                             let v = serde_json::to_value(h).map_err(|x| x.to_string())?;
-                            put(&mut w, heading_ch, 2, h.t_host_unix_ns, &v)?;
+                            if let Err(x) = sinks.put(heading_ch, h.t_host_unix_ns, &v) {
+                                break Err(x);
+                            }
                             c.heading += 1;
                         }
                         Err(_) => c.skipped += 1,
                     }
                 }
-                _ = tokio::signal::ctrl_c() => break,
-                _ = term.recv() => break,
+                _ = tokio::signal::ctrl_c() => break Ok(()),
+                _ = term.recv() => break Ok(()),
             }
-        }
+        };
         c.skipped += filter.skipped;
+        if let Some(s) = server {
+            // The SDK's stop drops what its client queues still hold: give them a moment to
+            // drain, so a viewer (or a `--count` run) gets the last messages too.
+            tokio::time::sleep(std::time::Duration::from_millis(WS_DRAIN_MS)).await;
+            s.stop().wait().await;
+        }
         session.close().await.map_err(z)?;
-        Ok::<(), String>(())
+        looped
     });
     // Whatever stopped the loop, what was recorded is kept: finish the file.
-    let fin = w.finish().map_err(e);
+    let fin = sinks.finish();
     result?;
     fin?;
     Ok(c)

@@ -35,7 +35,7 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter};
 
 const USAGE: &str = "usage: navfuse-export --solution FILE --mcap OUT.mcap [--imu IMU.csv] [--gnss GNSS.csv]\n       \
-navfuse-export --node NAME [--connect ENDPOINT]… [--zenoh-config FILE] [--count N] --mcap OUT.mcap\n       \
+navfuse-export --node NAME [--connect ENDPOINT]… [--zenoh-config FILE] [--count N] [--mcap OUT.mcap] [--ws HOST:PORT]\n       \
 navfuse-export --recording DIR|FILE --mcap OUT.mcap";
 
 /// A CSV row as a JSON object: numbers where a field parses as a finite number, text otherwise
@@ -289,19 +289,27 @@ fn main() {
             .and_then(|i| args.get(i + 1))
             .cloned()
     };
-    let Some(out) = get("--mcap") else {
+    let out = get("--mcap");
+    let ws = get("--ws");
+    if out.is_none() && ws.is_none() {
         eprintln!("{USAGE}");
         std::process::exit(2);
+    }
+    let file_only = |what: &str| {
+        format!(
+            "{what} writes an MCAP file: give --mcap OUT.mcap (--ws serves a live node, with --node)\n{USAGE}"
+        )
     };
     let r = match (get("--solution"), get("--node"), get("--recording")) {
-        (None, None, Some(rec)) => recording::run(&rec, &out),
-        (Some(sol), None, None) => run(
-            &sol,
-            &out,
-            get("--imu").as_deref(),
-            get("--gnss").as_deref(),
-        )
-        .map(|(rows, bad)| format!("{rows} rows ({bad} skipped) → {out}")),
+        (None, None, Some(rec)) => match (&out, &ws) {
+            (Some(out), None) => recording::run(&rec, out),
+            _ => Err(file_only("--recording")),
+        },
+        (Some(sol), None, None) => match (&out, &ws) {
+            (Some(out), None) => run(&sol, out, get("--imu").as_deref(), get("--gnss").as_deref())
+                .map(|(rows, bad)| format!("{rows} rows ({bad} skipped) → {out}")),
+            _ => Err(file_only("--solution")),
+        },
         (None, Some(node), None) => {
             let connect = args
                 .windows(2)
@@ -316,10 +324,11 @@ fn main() {
                     zenoh_config: get("--zenoh-config"),
                     count: count.and_then(Result::ok).unwrap_or(0),
                     out: out.clone(),
+                    ws: ws.clone(),
                 })
                 .map(|c| {
                     format!(
-                        "{} poses, {} health reports, {} headings ({} skipped) → {out}",
+                        "{} poses, {} health reports, {} headings ({} skipped)",
                         c.poses, c.health, c.heading, c.skipped
                     )
                 }),

@@ -39,42 +39,54 @@ pub struct PoseChannels {
     pub loc_schema: u16,
 }
 
-impl PoseChannels {
-    pub fn add<W: std::io::Write + std::io::Seek>(
-        w: &mut mcap::Writer<W>,
-    ) -> Result<PoseChannels, mcap::McapError> {
-        let loc_s = w.add_schema(
+/// The schema (name, JSON schema) and topic of each of a pose's three channels, in the order of
+/// `pose_messages`: the same for the MCAP file and the live WebSocket.
+pub fn pose_channel_specs() -> [(&'static str, Vec<u8>, &'static str); 3] {
+    [
+        (
             "foxglove.LocationFix",
-            "jsonschema",
-            &schema(json!({
+            schema(json!({
                 "timestamp": time_schema(), "frame_id": {"type": "string"},
                 "latitude": {"type": "number"}, "longitude": {"type": "number"}, "altitude": {"type": "number"},
                 "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
                 "position_covariance_type": {"type": "integer"}
             })),
-        )?;
-        let pose_s = w.add_schema(
+            "/navfuse/location",
+        ),
+        (
             "foxglove.PoseInFrame",
-            "jsonschema",
-            &schema(json!({
+            schema(json!({
                 "timestamp": time_schema(), "frame_id": {"type": "string"},
                 "pose": {"type": "object", "properties": {"position": vec3(), "orientation": quat()}}
             })),
-        )?;
-        let tf_s = w.add_schema(
+            "/navfuse/pose",
+        ),
+        (
             "foxglove.FrameTransform",
-            "jsonschema",
-            &schema(json!({
+            schema(json!({
                 "timestamp": time_schema(), "parent_frame_id": {"type": "string"},
                 "child_frame_id": {"type": "string"}, "translation": vec3(), "rotation": quat()
             })),
-        )?;
+            "/tf",
+        ),
+    ]
+}
+
+impl PoseChannels {
+    pub fn add<W: std::io::Write + std::io::Seek>(
+        w: &mut mcap::Writer<W>,
+    ) -> Result<PoseChannels, mcap::McapError> {
         let md = BTreeMap::new();
+        let mut ids = [(0u16, 0u16); 3];
+        for (id, (name, data, topic)) in ids.iter_mut().zip(pose_channel_specs()) {
+            let s = w.add_schema(name, "jsonschema", &data)?;
+            *id = (s, w.add_channel(s, topic, "json", &md)?);
+        }
         Ok(PoseChannels {
-            location: w.add_channel(loc_s, "/navfuse/location", "json", &md)?,
-            pose: w.add_channel(pose_s, "/navfuse/pose", "json", &md)?,
-            tf: w.add_channel(tf_s, "/tf", "json", &md)?,
-            loc_schema: loc_s,
+            location: ids[0].1,
+            pose: ids[1].1,
+            tf: ids[2].1,
+            loc_schema: ids[0].0,
         })
     }
 }

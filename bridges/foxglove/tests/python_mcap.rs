@@ -33,7 +33,7 @@ fn solution_csv(path: &std::path::Path) {
 
 #[test]
 fn python_mcap_reads_foxglove_schemas_with_the_pose_s_fields() {
-    if !common::have_python_mcap() {
+    if !common::have_python("mcap.reader", "mcap") {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

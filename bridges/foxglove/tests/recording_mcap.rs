@@ -138,7 +138,7 @@ fn export(rec: &Path, out: &Path) -> (std::process::Output, String) {
 
 #[test]
 fn python_mcap_reads_a_recording_s_raw_bytes_back_exactly() {
-    if !common::have_python_mcap() {
+    if !common::have_python("mcap.reader", "mcap") {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -1,20 +1,21 @@
-//! What the MCAP read-back tests share.
+//! What the read-back tests share.
 
 use std::process::Command;
 
-/// Whether the Python `mcap` package (the independent reader) is importable; when it is not, says the
-/// test is skipped — or fails when NAVFUSE_REQUIRE_OPTIONAL is set (`.ci/run` installs it).
-pub fn have_python_mcap() -> bool {
+/// Whether the Python package `pip` (imported as `import`, an independent implementation) is there;
+/// when it is not, says the test is skipped — or fails when NAVFUSE_REQUIRE_OPTIONAL is set
+/// (`.ci/run` installs it).
+pub fn have_python(import: &str, pip: &str) -> bool {
     let have = Command::new("python3")
-        .args(["-c", "import mcap.reader"])
+        .args(["-c", &format!("import {import}")])
         .status()
         .is_ok_and(|s| s.success());
     if !have {
         assert!(
             std::env::var_os("NAVFUSE_REQUIRE_OPTIONAL").is_none(),
-            "the Python mcap package is required here (NAVFUSE_REQUIRE_OPTIONAL is set)"
+            "the Python package {pip} is required here (NAVFUSE_REQUIRE_OPTIONAL is set)"
         );
-        eprintln!("SKIPPED: the Python package mcap is not installed (pip install mcap)");
+        eprintln!("SKIPPED: the Python package {pip} is not installed (pip install {pip})");
     }
     have
 }
