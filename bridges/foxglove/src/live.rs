@@ -1,15 +1,14 @@
 //! A node's topics as they are published (`--node NAME`), recorded into an MCAP file (`--mcap`),
-//! served live to Foxglove over its WebSocket protocol (`--ws HOST:PORT`, the Foxglove SDK's server,
-//! subprotocol `foxglove.sdk.v1`), or both: its poses (the pose channels of `schemas.rs` and every
+//! served live to Foxglove over its WebSocket protocol (`--ws HOST:PORT`, the server of `ws.rs`), or
+//! both: its poses (the pose channels of `schemas.rs` and every
 //! field on `/navfuse/pose/wire`), its 1 Hz health on `/navfuse/health` and its heading on
 //! `/navfuse/heading`, each message as JSON of the navfuse-proto type, serialized once for both
 //! sinks. A recording (`navfuse run --config` of a replay config) replays into a node, so this also
 //! exports or shows a recording with the health the node computed for it.
 //!
 //! The WebSocket sends a channel's messages only to the clients subscribed to it; a slow client's
-//! queue drops its oldest messages (the SDK's backlog), so a viewer never holds the bridge back.
-//!
-//! On exit the server waits 0.25 s for its clients' queues to drain before closing them.
+//! queue drops its oldest messages, so a viewer never holds the bridge back. On exit each client is
+//! sent what is queued for it before its connection closes.
 //!
 //! Times: `log_time` is the message's own stamp on the node host's CLOCK_REALTIME
 //! (`t_host_unix_ns`: a pose's time of validity, a health report's time), `publish_time` the arrival
@@ -17,6 +16,7 @@
 //! so a recording stopped by a signal is complete.
 
 use crate::schemas::{any_object_schema, pose_channel_specs, pose_messages};
+use crate::ws;
 use mcap::records::MessageHeader;
 use navfuse_proto::frames::enu_flu;
 use navfuse_proto::solution::PoseFilter;
@@ -24,11 +24,6 @@ use navfuse_proto::{Heading, Health, Versioned, keys};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
-use std::sync::Arc;
-
-/// How long the WebSocket's clients are given to receive what is queued for them before the
-/// server closes (a 100 Hz pose stream's queue drains in well under a millisecond on a LAN).
-const WS_DRAIN_MS: u64 = 250;
 
 pub struct LiveArgs {
     pub node: String,
@@ -75,27 +70,27 @@ pub struct Counts {
     pub skipped: u64,
 }
 
-/// One channel in each sink that is open.
+/// One channel in the MCAP file, if one is written.
 struct Channel {
     mcap: Option<u16>,
-    ws: Option<Arc<foxglove::RawChannel>>,
     seq: u32,
 }
 
-/// Where the messages go: the MCAP file, the WebSocket server's context, or both.
+/// Where the messages go: the MCAP file, the WebSocket server, or both. Channel `i` (0-based) of
+/// `channels` is the server's channel `i + 1`.
 struct Sinks {
     mcap: Option<(mcap::Writer<BufWriter<std::fs::File>>, String)>,
-    ws: Option<Arc<foxglove::Context>>,
+    ws: Option<ws::Server>,
     channels: Vec<Channel>,
 }
 
 impl Sinks {
-    /// A JSON channel on `topic` with the schema `name` in every sink: its index for `put`.
-    fn add(&mut self, name: &str, schema: Vec<u8>, topic: &str) -> Result<usize, String> {
+    /// A JSON channel on `topic` with the schema `name` in the MCAP file: its index for `put`.
+    fn add(&mut self, name: &str, schema: &[u8], topic: &str) -> Result<usize, String> {
         let mcap = match &mut self.mcap {
             Some((w, out)) => {
                 let e = |x: mcap::McapError| format!("{out}: {x}");
-                let s = w.add_schema(name, "jsonschema", &schema).map_err(e)?;
+                let s = w.add_schema(name, "jsonschema", schema).map_err(e)?;
                 Some(
                     w.add_channel(s, topic, "json", &BTreeMap::new())
                         .map_err(e)?,
@@ -103,18 +98,7 @@ impl Sinks {
             }
             None => None,
         };
-        let ws = match &self.ws {
-            Some(ctx) => Some(
-                foxglove::ChannelBuilder::new(topic)
-                    .context(ctx)
-                    .message_encoding("json")
-                    .schema(foxglove::Schema::new(name, "jsonschema", schema))
-                    .build_raw()
-                    .map_err(|x| format!("WebSocket channel {topic}: {x}"))?,
-            ),
-            None => None,
-        };
-        self.channels.push(Channel { mcap, ws, seq: 0 });
+        self.channels.push(Channel { mcap, seq: 0 });
         Ok(self.channels.len() - 1)
     }
 
@@ -133,8 +117,8 @@ impl Sinks {
             w.write_to_known_channel(&header, &data)
                 .map_err(|x| format!("{out}: {x}"))?;
         }
-        if let Some(ws) = &c.ws {
-            ws.log_with_meta(&data, foxglove::PartialMetadata::with_log_time(log_ns));
+        if let Some(ws) = &self.ws {
+            ws.send(ch as u32 + 1, log_ns, &data);
         }
         Ok(())
     }
@@ -190,33 +174,36 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
         skipped: 0,
     };
     let result = rt.block_on(async {
-        // The server first, so its context holds every channel before any client connects.
-        let server = match &ws_at {
-            Some((host, port)) => {
-                let ctx = foxglove::Context::new();
-                let s = foxglove::WebSocketServer::new()
-                    .name("navfuse-export")
-                    .context(&ctx)
-                    .bind(host.clone(), *port)
-                    .start()
-                    .await
-                    .map_err(|x| format!("--ws {host}:{port}: {x}"))?;
-                eprintln!(
-                    "navfuse-export: Foxglove WebSocket on ws://{host}:{} (open it in Foxglove: Open connection)",
-                    s.port()
-                );
-                sinks.ws = Some(ctx);
-                Some(s)
-            }
-            None => None,
-        };
-        let mut pose_ch = [0usize; 3];
-        for (ch, (name, schema, topic)) in pose_ch.iter_mut().zip(pose_channel_specs()) {
-            *ch = sinks.add(name, schema, topic)?;
+        // Every channel, in this order: the pose's three, its every field, health, heading.
+        let mut specs: Vec<(&str, Vec<u8>, &str)> = pose_channel_specs().into();
+        specs.extend([
+            ("navfuse.Pose", any_object_schema(), "/navfuse/pose/wire"),
+            ("navfuse.Health", any_object_schema(), "/navfuse/health"),
+            ("navfuse.Heading", any_object_schema(), "/navfuse/heading"),
+        ]);
+        if let Some((host, port)) = &ws_at {
+            let channels: Vec<ws::ChannelSpec> = specs
+                .iter()
+                .map(|(name, schema, topic)| ws::ChannelSpec {
+                    topic: topic.to_string(),
+                    schema_name: name.to_string(),
+                    schema: String::from_utf8_lossy(schema).into_owned(),
+                })
+                .collect();
+            let s = ws::Server::start(host, *port, "navfuse-export", &channels)
+                .await
+                .map_err(|x| format!("--ws {host}:{port}: {x}"))?;
+            eprintln!(
+                "navfuse-export: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection)",
+                s.addr
+            );
+            sinks.ws = Some(s);
         }
-        let wire_ch = sinks.add("navfuse.Pose", any_object_schema(), "/navfuse/pose/wire")?;
-        let health_ch = sinks.add("navfuse.Health", any_object_schema(), "/navfuse/health")?;
-        let heading_ch = sinks.add("navfuse.Heading", any_object_schema(), "/navfuse/heading")?;
+        let mut ch = Vec::with_capacity(specs.len());
+        for (name, schema, topic) in &specs {
+            ch.push(sinks.add(name, schema, topic)?);
+        }
+        let (pose_ch, [wire_ch, health_ch, heading_ch]) = ([ch[0], ch[1], ch[2]], [ch[3], ch[4], ch[5]]);
         let z = |x: zenoh::Error| format!("zenoh: {x}");
         let session = zenoh::open(cfg).await.map_err(z)?;
         let poses = session.declare_subscriber(keys::pose(&node)).await.map_err(z)?;
@@ -293,11 +280,8 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
             }
         };
         c.skipped += filter.skipped;
-        if let Some(s) = server {
-            // The SDK's stop drops what its client queues still hold: give them a moment to
-            // drain, so a viewer (or a `--count` run) gets the last messages too.
-            tokio::time::sleep(std::time::Duration::from_millis(WS_DRAIN_MS)).await;
-            s.stop().wait().await;
+        if let Some(s) = sinks.ws.take() {
+            s.stop().await;
         }
         session.close().await.map_err(z)?;
         looped

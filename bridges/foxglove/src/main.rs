@@ -26,6 +26,7 @@
 mod live;
 mod recording;
 mod schemas;
+mod ws;
 
 use mcap::records::MessageHeader;
 use navfuse_proto::frames::{enu_flu, quat_from_euler};

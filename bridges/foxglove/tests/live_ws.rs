@@ -1,10 +1,13 @@
 //! The live Foxglove WebSocket: a Zenoh peer publishes a node's poses (100 Hz), health (10 Hz) and
 //! headings as a node does; `navfuse-export --node … --ws 127.0.0.1:0 --mcap F` serves them and
 //! records them. An independent client (Python, written from the protocol's specification, with the
-//! `websockets` package) subscribes to every channel. Every message it receives is one that was
+//! `websockets` package, subprotocol `foxglove.websocket.v1`) subscribes to every channel. Every message it receives is one that was
 //! published (fields equal, stamped with the pose's own `t_host_unix_ns`), none is lost, the pose
 //! channels carry Foxglove's schema names, and each payload equals the MCAP file's message for the
-//! same channel and time. The age of each pose on arrival at the client is printed.
+//! same channel and time. The age of each pose on arrival at the client is printed, and again at a
+//! second, Rust client (tungstenite) that subscribes to one channel: that one's figure is the
+//! latency the bridge adds without Python's own (subprotocol `foxglove.sdk.v1`, the Foxglove app's).
+//! A client that offers neither subprotocol is refused.
 
 mod common;
 #[path = "common/live.rs"]
@@ -35,6 +38,49 @@ fn wait_line(rx: &mpsc::Receiver<String>, what: &str, secs: u64, seen: &mut Vec<
             Err(_) => panic!("no line with {what:?} within {secs} s; saw {seen:?}"),
         }
     }
+}
+
+/// A second client (tungstenite, the same protocol): subscribes to `topic` only, says so on `ready`,
+/// and returns (Message Data timestamp, arrival time) of the next `count` messages, both in ns.
+fn rust_client(url: &str, topic: &str, count: usize, ready: mpsc::Sender<()>) -> Vec<(u64, u64)> {
+    use tungstenite::client::IntoClientRequest;
+    let mut req = url.into_client_request().unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(req).expect("the WebSocket accepts a second client");
+    let channel = loop {
+        let m = ws.read().unwrap();
+        let Ok(text) = m.to_text() else { continue };
+        let v: Value = serde_json::from_str(text).unwrap();
+        if v["op"] != "advertise" {
+            continue;
+        }
+        if let Some(c) = v["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["topic"] == topic)
+        {
+            break c["id"].as_u64().unwrap();
+        }
+    };
+    let sub =
+        serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel}]});
+    ws.send(tungstenite::Message::text(sub.to_string()))
+        .unwrap();
+    ready.send(()).unwrap();
+    let mut got = Vec::with_capacity(count);
+    while got.len() < count {
+        let tungstenite::Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        let rx_ns = live::unix_ns();
+        // Message Data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
+        if b.first() == Some(&1) && b.len() >= 13 {
+            got.push((u64::from_le_bytes(b[5..13].try_into().unwrap()), rx_ns));
+        }
+    }
+    got
 }
 
 fn lines_of(r: impl std::io::Read + Send + 'static) -> mpsc::Receiver<String> {
@@ -76,6 +122,10 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         .unwrap()
         .to_string();
     wait_line(&err_rx, "navfuse/ws/{pose,health,heading}", 30, &mut err);
+    match tungstenite::connect(url.as_str()) {
+        Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 400),
+        other => panic!("a client without the subprotocol is refused: {other:?}"),
+    }
     // WHEN the independent client has subscribed to every channel
     let got = dir.path().join("ws.jsonl");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_ws_with_python.py");
@@ -89,6 +139,14 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         .unwrap();
     let out_rx = lines_of(client.stdout.take().unwrap());
     wait_line(&out_rx, "subscribed", 30, &mut Vec::new());
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let rust = {
+        let url = url.clone();
+        std::thread::spawn(move || rust_client(&url, "/navfuse/pose/wire", N as usize, ready_tx))
+    };
+    ready_rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the Rust client subscribed");
     std::thread::sleep(Duration::from_millis(300));
     // AND the node publishes until the exporter has relayed N poses
     let Published {
@@ -102,6 +160,7 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     assert!(status.success(), "{err:?}");
     let cs = client.wait().unwrap();
     assert!(cs.success(), "the client did not receive {N} poses");
+    let rust = rust.join().expect("the Rust client received every pose");
     // THEN the channels are advertised with Foxglove's schemas
     let text = std::fs::read_to_string(&got).unwrap();
     let mut lines = text.lines();
@@ -204,6 +263,22 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         ages_us.last().unwrap(),
         err.last().map(String::as_str).unwrap_or("")
     );
+    // The Rust client: every pose, each one published, in order.
+    assert_eq!(rust.len(), N as usize);
+    assert!(rust.iter().all(|(t, _)| poses.contains_key(t)));
+    assert!(rust.windows(2).all(|w| w[0].0 < w[1].0));
+    let mut rust_us: Vec<u64> = rust
+        .iter()
+        .map(|(t, rx)| rx.saturating_sub(*t) / 1000)
+        .collect();
+    rust_us.sort_unstable();
+    let rpct = |f: f64| rust_us[((rust_us.len() - 1) as f64 * f).round() as usize];
+    println!(
+        "Rust client (publish → Zenoh → bridge → WebSocket → tungstenite): age p50 {} µs, p99 {} µs, max {} µs",
+        rpct(0.5),
+        rpct(0.99),
+        rust_us.last().unwrap()
+    );
     // None lost: every pose the exporter relayed reached the client on every pose channel.
     for t in [
         "/navfuse/location",
@@ -223,6 +298,9 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         "{n:?}"
     );
     assert!(worst_q < 1e-15, "orientation off by {worst_q}");
-    // Relayed as it comes, not batched: the middle pose arrives within a few ms (measured 1.6–1.8).
-    assert!(pct(0.5) < 6_000, "{ages_us:?}");
+    // Relayed as it comes, not batched: the middle pose arrives within a few ms (measured 0.77–0.94
+    // at the Python client), and no frame waits for the previous one's ACK (Nagle's algorithm on the
+    // server's socket held them up to 40 ms: Rust client p99 34 ms; measured 0.80–0.97 ms without).
+    assert!(pct(0.5) < 3_000, "{ages_us:?}");
+    assert!(rpct(0.99) < 5_000, "{rust_us:?}");
 }

@@ -1,7 +1,7 @@
 """An independent Foxglove WebSocket client, written from the protocol's specification
-(foxglove/ws-protocol docs/spec.md, "Foxglove WebSocket protocol v1"; the Foxglove SDK's server
-speaks it under the subprotocol name foxglove.sdk.v1) with the `websockets` package for the
-WebSocket itself.
+(foxglove/ws-protocol docs/spec.md, "Foxglove WebSocket protocol v1", under the subprotocol name
+that spec gives it, foxglove.websocket.v1; the Foxglove app offers the same protocol as
+foxglove.sdk.v1) with the `websockets` package for the WebSocket itself.
 
     read_ws_with_python.py URL COUNT OUT.jsonl
 
@@ -29,8 +29,8 @@ WANT = {
     "/navfuse/heading",
 }
 
-with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=10) as ws:
-    assert ws.subprotocol == "foxglove.sdk.v1", ws.subprotocol
+with connect(url, subprotocols=["foxglove.websocket.v1"], max_size=None, open_timeout=10) as ws:
+    assert ws.subprotocol == "foxglove.websocket.v1", ws.subprotocol
     info, channels = None, {}
     deadline = time.time() + 20
     while info is None or not WANT <= {c["topic"] for c in channels.values()}:
