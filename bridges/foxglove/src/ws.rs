@@ -20,7 +20,8 @@ use serde_json::{Value, json};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::net::{TcpListener, TcpStream};
+use tokio::io::{AsyncRead, AsyncWrite};
+use tokio::net::TcpListener;
 use tokio::sync::{broadcast, watch};
 use tokio::task::JoinHandle;
 use tokio_tungstenite::tungstenite::Message;
@@ -33,6 +34,8 @@ pub const SUBPROTOCOLS: [&str; 2] = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 const QUEUE: usize = 1024;
 /// How long a stop waits for the clients to receive what is queued for them.
 const STOP_WAIT: Duration = Duration::from_secs(2);
+/// How long a closing client has to answer the server's Close.
+const CLOSE_WAIT: Duration = Duration::from_secs(1);
 /// How long a connection has to complete its WebSocket handshake.
 const HANDSHAKE_WAIT: Duration = Duration::from_secs(10);
 
@@ -45,6 +48,7 @@ pub struct ChannelSpec {
 }
 
 /// One message for the clients subscribed to its channel.
+#[derive(Debug)]
 struct Outgoing {
     channel: u32,
     log_ns: u64,
@@ -147,7 +151,7 @@ async fn accept_loop(
                     if let Err(e) = stream.set_nodelay(true) {
                         eprintln!("navfuse-export: WebSocket client {peer}: TCP_NODELAY: {e}");
                     }
-                    clients.spawn(client(stream, peer, tx.subscribe(), stop.clone(), greeting.clone()));
+                    clients.spawn(client(stream, peer.to_string(), tx.subscribe(), stop.clone(), greeting.clone()));
                 }
                 Err(e) => {
                     // Out of descriptors and the like: keep serving those connected, retry later.
@@ -251,9 +255,11 @@ fn on_client_text(text: &str, subs: &mut Vec<(u32, u32)>, channels: u32) -> Opti
     }
 }
 
-async fn client(
-    stream: TcpStream,
-    peer: SocketAddr,
+/// One client's connection, from its handshake to its close. Any byte stream (a TCP socket here,
+/// an in-memory pipe in the tests).
+async fn client<S: AsyncRead + AsyncWrite + Unpin>(
+    stream: S,
+    peer: String,
     mut rx: broadcast::Receiver<Arc<Outgoing>>,
     mut stop: watch::Receiver<bool>,
     greeting: Arc<Greeting>,
@@ -349,7 +355,12 @@ async fn client(
         }
     }
     let _ = sink.send(Message::Close(None)).await;
-    let _ = sink.close().await;
+    // The closing handshake: the client's Close back (answered by tungstenite), so the client sees
+    // a normal closure, not a dropped connection.
+    let _ = tokio::time::timeout(CLOSE_WAIT, async {
+        while let Some(Ok(_)) = source.next().await {}
+    })
+    .await;
 }
 
 #[cfg(test)]
@@ -398,6 +409,110 @@ mod tests {
         ] {
             assert!(on_client_text(bad, &mut subs, 6).is_some(), "{bad}");
         }
+    }
+
+    /// A client that stops reading: the publisher is never held back (every send returns at
+    /// once), the client loses its oldest messages and is told how many, what it does get is the
+    /// newest in order, and received + dropped accounts for every message; on stop it gets what is
+    /// queued, then a close. An in-memory pipe of 4 KiB stands in for the socket, so the backlog
+    /// builds at once (loopback TCP buffers hold megabytes).
+    #[tokio::test]
+    async fn a_client_too_slow_loses_its_oldest_messages_is_told_and_holds_nothing_back() {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let (tx, _) = broadcast::channel(QUEUE);
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let greeting = Arc::new(Greeting {
+            server_info: r#"{"op":"serverInfo","name":"t"}"#.into(),
+            advertise: r#"{"op":"advertise","channels":[{"id":1}]}"#.into(),
+            channels: 1,
+        });
+        let (ours, theirs) = tokio::io::duplex(4096);
+        let task = tokio::spawn(client(
+            theirs,
+            "pipe".into(),
+            tx.subscribe(),
+            stop_rx,
+            greeting,
+        ));
+        let mut req = "ws://pipe/".into_client_request().unwrap();
+        req.headers_mut().insert(
+            SEC_WEBSOCKET_PROTOCOL,
+            "foxglove.websocket.v1".parse().unwrap(),
+        );
+        let (mut ws, resp) = tokio_tungstenite::client_async(req, ours).await.unwrap();
+        assert_eq!(
+            resp.headers()[SEC_WEBSOCKET_PROTOCOL],
+            "foxglove.websocket.v1"
+        );
+        for op in ["serverInfo", "advertise"] {
+            let m = ws.next().await.unwrap().unwrap();
+            assert!(m.to_text().unwrap().contains(op), "{m:?}");
+        }
+        let sub = r#"{"op":"subscribe","subscriptions":[{"id":5,"channelId":1}]}"#;
+        ws.send(Message::text(sub)).await.unwrap();
+        let msg = |i: u64| {
+            Arc::new(Outgoing {
+                channel: 1,
+                log_ns: i,
+                data: Arc::from(&[b'x'; 100][..]),
+            })
+        };
+        // A probe (stamp 0) until the subscription is in place.
+        loop {
+            tx.send(msg(0)).unwrap();
+            let next = tokio::time::timeout(Duration::from_millis(50), ws.next()).await;
+            if let Ok(Some(Ok(Message::Binary(_)))) = next {
+                break;
+            }
+        }
+        while let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(50), ws.next()).await {}
+        // Not reading: five queues' worth, published without waiting.
+        let total = 5 * QUEUE as u64;
+        for i in 1..=total {
+            tx.send(msg(i)).unwrap();
+            if i % 256 == 0 {
+                // The client's task runs: it fills the pipe and then waits on it.
+                tokio::task::yield_now().await;
+            }
+        }
+        stop_tx.send(true).unwrap();
+        let (mut got, mut dropped, mut closed) = (Vec::new(), 0u64, false);
+        while let Some(m) = ws.next().await {
+            match m.unwrap() {
+                Message::Binary(b) => {
+                    assert_eq!(&b[..5], &[1, 5, 0, 0, 0], "Message Data for subscription 5");
+                    got.push(u64::from_le_bytes(b[5..13].try_into().unwrap()));
+                }
+                Message::Text(t) => {
+                    let v: Value = serde_json::from_str(&t).unwrap();
+                    assert_eq!(v["op"], "status");
+                    let text = v["message"].as_str().unwrap();
+                    let n = text
+                        .split("slow: ")
+                        .nth(1)
+                        .and_then(|r| r.split(' ').next());
+                    dropped += n.and_then(|n| n.parse::<u64>().ok()).expect(text);
+                }
+                Message::Close(_) => closed = true,
+                _ => {}
+            }
+        }
+        task.await.unwrap();
+        got.retain(|t| *t > 0);
+        println!(
+            "slow client: {} of {total} received, {dropped} dropped and told",
+            got.len()
+        );
+        assert!(closed, "closed by the server");
+        assert!(dropped > 0, "the backlog overflowed");
+        assert_eq!(
+            got.len() as u64 + dropped,
+            total,
+            "{} received, {dropped} dropped",
+            got.len()
+        );
+        assert!(got.windows(2).all(|w| w[0] < w[1]), "in order");
+        assert_eq!(got.last(), Some(&total), "the newest kept");
     }
 
     #[test]

@@ -15,12 +15,12 @@ mod live;
 
 use live::{NodeStandIn, Published, zenoh_peer};
 use navfuse_proto::frames::enu_flu;
-use navfuse_proto::{Health, Pose};
+use navfuse_proto::{Health, Pose, Versioned, keys};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 /// The next line from `rx` that contains `what`, within `secs`.
@@ -103,6 +103,29 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     const N: u64 = 500;
     let (rt, session, zport) = zenoh_peer();
     let node = NodeStandIn::declare(&rt, &session, "ws");
+    // A Zenoh subscriber beside the bridge, connected as it is: when each pose reaches the bridge's
+    // side of Zenoh, so that what the bridge itself adds can be told apart from the Zenoh hop.
+    let at_zenoh: Arc<Mutex<BTreeMap<u64, u64>>> = Arc::default();
+    let _twin = rt.block_on(async {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
+            .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        let s = zenoh::open(c).await.unwrap();
+        let seen = at_zenoh.clone();
+        let sub = s
+            .declare_subscriber(keys::pose("ws"))
+            .callback(move |m| {
+                let rx = live::unix_ns();
+                if let Ok(p) = Pose::decode(&m.payload().to_bytes()) {
+                    seen.lock().unwrap().insert(p.t_host_unix_ns, rx);
+                }
+            })
+            .await
+            .unwrap();
+        (s, sub)
+    });
     let dir = tempfile::tempdir().unwrap();
     let mcap_path = dir.path().join("live.mcap");
     let mut exporter = Command::new(env!("CARGO_BIN_EXE_navfuse-export"))
@@ -279,6 +302,25 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         rpct(0.99),
         rust_us.last().unwrap()
     );
+    // What the bridge adds: the WebSocket client's receipt less the Zenoh subscriber's beside it.
+    let at_zenoh = at_zenoh.lock().unwrap();
+    let mut added_us: Vec<i64> = rust
+        .iter()
+        .filter_map(|(t, rx)| Some((*rx as i64 - *at_zenoh.get(t)? as i64) / 1000))
+        .collect();
+    added_us.sort_unstable();
+    let apct = |f: f64| added_us[((added_us.len() - 1) as f64 * f).round() as usize];
+    println!(
+        "added by the bridge (the Rust client's receipt − a Zenoh subscriber's beside the bridge, {} poses): p50 {} µs, p99 {} µs, max {} µs",
+        added_us.len(),
+        apct(0.5),
+        apct(0.99),
+        added_us.last().unwrap()
+    );
+    assert!(
+        added_us.len() as u64 >= N - 5,
+        "the Zenoh subscriber saw the poses"
+    );
     // None lost: every pose the exporter relayed reached the client on every pose channel.
     for t in [
         "/navfuse/location",
@@ -300,7 +342,7 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     assert!(worst_q < 1e-15, "orientation off by {worst_q}");
     // Relayed as it comes, not batched: the middle pose arrives within a few ms (measured 0.77–0.94
     // at the Python client), and no frame waits for the previous one's ACK (Nagle's algorithm on the
-    // server's socket held them up to 40 ms: Rust client p99 34 ms; measured 0.80–0.97 ms without).
+    // server's socket held them up to 40 ms: Rust client p99 34 ms; measured 0.80–1.14 ms without).
     assert!(pct(0.5) < 3_000, "{ages_us:?}");
     assert!(rpct(0.99) < 5_000, "{rust_us:?}");
 }
