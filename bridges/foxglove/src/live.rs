@@ -197,6 +197,12 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
                 "navfuse-export: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection)",
                 s.addr
             );
+            if s.addr.ip().is_unspecified() {
+                eprintln!(
+                    "navfuse-export: warning: the WebSocket has no TLS or authentication and listens on every interface: anyone who can reach port {} sees the poses",
+                    s.addr.port()
+                );
+            }
             sinks.ws = Some(s);
         }
         let mut ch = Vec::with_capacity(specs.len());
