@@ -85,8 +85,9 @@ struct Sinks {
 }
 
 impl Sinks {
-    /// A JSON channel on `topic` with the schema `name` in the MCAP file: its index for `put`.
-    fn add(&mut self, name: &str, schema: &[u8], topic: &str) -> Result<usize, String> {
+    /// A JSON channel on `topic` with the schema `name` in the MCAP file; `put`'s index for it is
+    /// the number of channels added before it.
+    fn add(&mut self, name: &str, schema: &[u8], topic: &str) -> Result<(), String> {
         let mcap = match &mut self.mcap {
             Some((w, out)) => {
                 let e = |x: mcap::McapError| format!("{out}: {x}");
@@ -99,7 +100,7 @@ impl Sinks {
             None => None,
         };
         self.channels.push(Channel { mcap, seq: 0 });
-        Ok(self.channels.len() - 1)
+        Ok(())
     }
 
     /// `m` on channel `ch`, stamped `log_ns` (ns since the Unix epoch).
@@ -205,11 +206,11 @@ pub fn run(a: &LiveArgs) -> Result<Counts, String> {
             }
             sinks.ws = Some(s);
         }
-        let mut ch = Vec::with_capacity(specs.len());
         for (name, schema, topic) in &specs {
-            ch.push(sinks.add(name, schema, topic)?);
+            sinks.add(name, schema, topic)?;
         }
-        let (pose_ch, [wire_ch, health_ch, heading_ch]) = ([ch[0], ch[1], ch[2]], [ch[3], ch[4], ch[5]]);
+        // The channels' indices: their places in `specs`.
+        let (pose_ch, wire_ch, health_ch, heading_ch) = ([0, 1, 2], 3, 4, 5);
         let z = |x: zenoh::Error| format!("zenoh: {x}");
         let session = zenoh::open(cfg).await.map_err(z)?;
         let poses = session.declare_subscriber(keys::pose(&node)).await.map_err(z)?;

@@ -255,6 +255,17 @@ fn on_client_text(text: &str, subs: &mut Vec<(u32, u32)>, channels: u32) -> Opti
     }
 }
 
+/// `m` to each of the client's subscriptions to its channel; an error once the connection is gone.
+async fn forward<K>(sink: &mut K, subs: &[(u32, u32)], m: &Outgoing) -> Result<(), K::Error>
+where
+    K: futures_util::Sink<Message> + Unpin,
+{
+    for (sub, _) in subs.iter().filter(|(_, ch)| *ch == m.channel) {
+        sink.send(message_data(*sub, m)).await?;
+    }
+    Ok(())
+}
+
 /// One client's connection, from its handshake to its close. Any byte stream (a TCP socket here,
 /// an in-memory pipe in the tests).
 async fn client<S: AsyncRead + AsyncWrite + Unpin>(
@@ -330,10 +341,8 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin>(
         };
         match m {
             Ok(m) => {
-                for (sub, _) in subs.iter().filter(|(_, ch)| *ch == m.channel) {
-                    if sink.send(message_data(*sub, &m)).await.is_err() {
-                        return;
-                    }
+                if forward(&mut sink, &subs, &m).await.is_err() {
+                    return;
                 }
             }
             Err(broadcast::error::RecvError::Lagged(n)) => {
@@ -348,10 +357,8 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin>(
     }
     // Stopping: what is already queued, then a close.
     while let Ok(m) = rx.try_recv() {
-        for (sub, _) in subs.iter().filter(|(_, ch)| *ch == m.channel) {
-            if sink.send(message_data(*sub, &m)).await.is_err() {
-                return;
-            }
+        if forward(&mut sink, &subs, &m).await.is_err() {
+            return;
         }
     }
     let _ = sink.send(Message::Close(None)).await;

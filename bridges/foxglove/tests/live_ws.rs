@@ -83,6 +83,11 @@ fn rust_client(url: &str, topic: &str, count: usize, ready: mpsc::Sender<()>) ->
     got
 }
 
+/// The `f` quantile of `sorted` (nearest rank).
+fn quantile<T: Copy>(sorted: &[T], f: f64) -> T {
+    sorted[((sorted.len() - 1) as f64 * f).round() as usize]
+}
+
 fn lines_of(r: impl std::io::Read + Send + 'static) -> mpsc::Receiver<String> {
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
@@ -107,12 +112,9 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     // side of Zenoh, so that what the bridge itself adds can be told apart from the Zenoh hop.
     let at_zenoh: Arc<Mutex<BTreeMap<u64, u64>>> = Arc::default();
     let _twin = rt.block_on(async {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
+        let s = zenoh::open(live::loopback_config("connect", zport))
+            .await
             .unwrap();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        let s = zenoh::open(c).await.unwrap();
         let seen = at_zenoh.clone();
         let sub = s
             .declare_subscriber(keys::pose("ws"))
@@ -277,7 +279,7 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         }
     }
     ages_us.sort_unstable();
-    let pct = |f: f64| ages_us[((ages_us.len() - 1) as f64 * f).round() as usize];
+    let pct = |f: f64| quantile(&ages_us, f);
     println!(
         "{n:?}; orientation vs ENU←FLU of the pose: largest difference {worst_q:.1e}; \
          age on arrival (publish → Zenoh → bridge → WebSocket → Python client) p50 {} µs, p99 {} µs, max {} µs; exporter: {}",
@@ -295,7 +297,7 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         .map(|(t, rx)| rx.saturating_sub(*t) / 1000)
         .collect();
     rust_us.sort_unstable();
-    let rpct = |f: f64| rust_us[((rust_us.len() - 1) as f64 * f).round() as usize];
+    let rpct = |f: f64| quantile(&rust_us, f);
     println!(
         "Rust client (publish → Zenoh → bridge → WebSocket → tungstenite): age p50 {} µs, p99 {} µs, max {} µs",
         rpct(0.5),
@@ -309,7 +311,7 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
         .filter_map(|(t, rx)| Some((*rx as i64 - *at_zenoh.get(t)? as i64) / 1000))
         .collect();
     added_us.sort_unstable();
-    let apct = |f: f64| added_us[((added_us.len() - 1) as f64 * f).round() as usize];
+    let apct = |f: f64| quantile(&added_us, f);
     println!(
         "added by the bridge (the Rust client's receipt − a Zenoh subscriber's beside the bridge, {} poses): p50 {} µs, p99 {} µs, max {} µs",
         added_us.len(),
@@ -345,5 +347,5 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     // server's socket held them up to 40 ms: Rust client p99 34 ms; measured 0.80–1.14 ms without,
     // 5.7 ms while the machine compiled alongside: the limit tells the two apart under load).
     assert!(pct(0.5) < 4_000, "{ages_us:?}");
-    assert!(rpct(0.99) < 15_000, "{rust_us:?}");
+    assert!(rpct(0.99) < 8_000, "{rust_us:?}");
 }

@@ -24,6 +24,19 @@ pub fn unix_ns() -> u64 {
         .as_nanos() as u64
 }
 
+/// A Zenoh config that `listen`s on or `connect`s to 127.0.0.1:`port`, multicast scouting off.
+pub fn loopback_config(endpoints: &str, port: u16) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5(
+        &format!("{endpoints}/endpoints"),
+        &format!("[\"tcp/127.0.0.1:{port}\"]"),
+    )
+    .unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    c
+}
+
 /// A runtime and a Zenoh peer listening on 127.0.0.1 (multicast scouting off), with its port.
 pub fn zenoh_peer() -> (tokio::runtime::Runtime, zenoh::Session, u16) {
     let zport = free_port();
@@ -32,14 +45,8 @@ pub fn zenoh_peer() -> (tokio::runtime::Runtime, zenoh::Session, u16) {
         .enable_all()
         .build()
         .unwrap();
-    let session = rt.block_on(async {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
-            .unwrap();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        zenoh::open(c).await.unwrap()
-    });
+    let session =
+        rt.block_on(async { zenoh::open(loopback_config("listen", zport)).await.unwrap() });
     (rt, session, zport)
 }
 
