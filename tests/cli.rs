@@ -297,8 +297,8 @@ fn imu_allan_finds_the_noise_of_a_static_record_and_writes_the_imu_table() {
     let out = String::from_utf8_lossy(&o.stdout);
     println!("{out}");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    // THEN the [imu] table it writes has the random walks back within 1.5 % (measured: 0.2988–0.3007
-    // °/√h, 0.0996–0.1002 m/s/√h),
+    // THEN the [imu] table it writes has the random walks back within 1.5 % (measured: 0.3000–0.3008
+    // °/√h, 0.0999–0.1001 m/s/√h; 0.2988–0.3007 and 0.0996–0.1002 with the slope-region reading),
     let t: toml::Table =
         toml::from_str(&std::fs::read_to_string(d.join("allan/imu.toml")).unwrap()).unwrap();
     let imu = t["imu"].as_table().unwrap();

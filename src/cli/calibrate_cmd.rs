@@ -5,6 +5,7 @@
 use super::files::open;
 use anyhow::Context;
 use navfuse::config::Config;
+use navfuse::eval::allan::{GM_PEAK_ADEV, identify_pooled};
 use navfuse::eval::calibrate::{CalibrateConfig, Calibration, calibrate};
 use navfuse::eval::course::{CourseCheck, CourseCheckConfig, CourseReport};
 use navfuse::nav::eskf::MeasKind;
@@ -220,16 +221,19 @@ fn decide(base: &Config, base_table: toml::Table, cal: &Calibration) -> Written 
             )],
         );
     }
-    if let Some((k, pts, t)) = &cal.allan {
+    if let Some((k, pts, _)) = &cal.allan {
         let s = &cal.statics[*k];
-        let mean = |v: Vec<Option<f64>>| {
-            let x: Vec<f64> = v.into_iter().flatten().collect();
-            (x.len() == 3).then(|| x.iter().sum::<f64>() / 3.0)
-        };
-        let gb = mean((0..3).map(|i| t[i].bias_instability).collect());
-        let gtau = mean((0..3).map(|i| t[i].tau_min_s).collect());
-        let ab = mean((3..6).map(|i| t[i].bias_instability).collect());
-        let atau = mean((3..6).map(|i| t[i].tau_min_s).collect());
+        // One value per sensor type, as the table has them: the fit to the axes' mean variance.
+        let (g, a) = (
+            identify_pooled(pts, &[0, 1, 2]),
+            identify_pooled(pts, &[3, 4, 5]),
+        );
+        let (gb, gtau, ab, atau) = (
+            g.bias_instability,
+            g.tau_min_s,
+            a.bias_instability,
+            a.tau_min_s,
+        );
         let from = format!(
             "the Allan deviation of the stationary stretch {:.1}–{:.1} s ({} points up to τ = {:.0} s)",
             s.t0_s,
@@ -237,9 +241,10 @@ fn decide(base: &Config, base_table: toml::Table, cal: &Calibration) -> Written 
             pts.len(),
             pts.last().map(|p| p.tau_s).unwrap_or(0.0)
         );
-        // A flat minimum read as a Gauss–Markov process (src/cli/imu_cmd.rs): σ = B·0.664/0.437.
+        // A flat minimum read as a Gauss–Markov process (src/eval/allan.rs): σ = 0.664·B / 0.6174.
         if let (Some(b), Some(tau)) = (gb, gtau) {
-            imu.gyro_bias_instability_deg_per_h = Some(sig3(b * 0.664 / 0.437 * RAD_S_TO_DEG_H));
+            imu.gyro_bias_instability_deg_per_h =
+                Some(sig3(b * 0.664 / GM_PEAK_ADEV * RAD_S_TO_DEG_H));
             imu.gyro_bias_corr_time_s = Some(sig3(tau / 1.89));
             why.insert(
                 "gyro_bias_instability_deg_per_h",
@@ -248,7 +253,7 @@ fn decide(base: &Config, base_table: toml::Table, cal: &Calibration) -> Written 
         }
         if let (Some(b), Some(tau)) = (ab, atau) {
             imu.accel_bias_instability_mg = Some(sig3(
-                b * 0.664 / 0.437 / (1e-3 * navfuse::nav::imu_spec::G0),
+                b * 0.664 / GM_PEAK_ADEV / (1e-3 * navfuse::nav::imu_spec::G0),
             ));
             imu.accel_bias_corr_time_s = Some(sig3(tau / 1.89));
             why.insert(

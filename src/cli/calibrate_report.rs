@@ -118,10 +118,10 @@ pub fn write(
         }
         h.push_str("</table>");
     }
-    if let Some((_, pts, terms)) = &cal.allan {
-        let walk: [Option<f64>; 6] = std::array::from_fn(|ch| terms[ch].random_walk);
-        if let Ok(svg) = plot::allan_svg(pts, &walk) {
-            h.push_str("<p>Overlapping Allan deviation of the longest stretch, with the random-walk lines read off it.</p>");
+    if let Some((_, pts, _)) = &cal.allan {
+        let fits: [Option<_>; 6] = std::array::from_fn(|ch| navfuse::eval::allan::fit(pts, ch));
+        if let Ok(svg) = plot::allan_svg(pts, &fits) {
+            h.push_str("<p>Overlapping Allan deviation of the longest stretch, with the noise model fitted to it (dashed).</p>");
             h.push_str(&svg);
         }
     }

@@ -2,7 +2,10 @@
 //! noise terms, and the `[imu]` table the filter reads (src/eval/allan.rs has the estimator).
 
 use super::files::{create, open};
-use navfuse::eval::allan::{AllanPoint, AllanStream, NoiseTerms, fractional_sigma, identify};
+use navfuse::eval::allan::{
+    AllanPoint, AllanStream, GM_PEAK_ADEV, NoiseTerms, fit, fractional_sigma, identify,
+    identify_pooled,
+};
 use navfuse::sensors::logs::{ImuLogReader, IncrementBuilder};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -44,13 +47,16 @@ fn for_each_increment(
     Ok(())
 }
 
-/// The noise terms of the six channels, in the units of the `[imu]` table.
-fn toml_of(t: &[NoiseTerms; 6], samples: u64, dt_s: f64, src: &Path) -> String {
+/// The noise terms in the units of the `[imu]` table: the random walks per axis (`t`), the bias
+/// terms one per sensor type (`pooled`: gyros, accelerometers), as the table has them.
+fn toml_of(
+    t: &[NoiseTerms; 6],
+    pooled: &[NoiseTerms; 2],
+    samples: u64,
+    dt_s: f64,
+    src: &Path,
+) -> String {
     let deg = 180.0 / std::f64::consts::PI;
-    let mean = |v: [Option<f64>; 3]| -> Option<f64> {
-        let x: Vec<f64> = v.into_iter().flatten().collect();
-        (!x.is_empty()).then(|| x.iter().sum::<f64>() / x.len() as f64)
-    };
     let axes = |f: &dyn Fn(&NoiseTerms) -> Option<f64>, base: usize, k: f64| -> Option<[f64; 3]> {
         let v = [f(&t[base]), f(&t[base + 1]), f(&t[base + 2])];
         v.iter()
@@ -59,11 +65,12 @@ fn toml_of(t: &[NoiseTerms; 6], samples: u64, dt_s: f64, src: &Path) -> String {
     };
     let mut s = format!(
         "# Identified by `navfuse imu allan` from {} ({samples} samples at {:.4} s, {:.0} s), overlapping\n\
-         # Allan deviation per axis. Random walk: the −½-slope region, σ(τ)·√τ; bias instability as a\n\
-         # Gauss–Markov process whose Allan deviation peaks at the flat minimum: σ = σ_min / 0.437,\n\
-         # τ = τ_min / 1.89; rate random walk: the +½-slope region, σ(τ)·√(3/τ). Terms whose region is\n\
-         # not in the data are left out (the filter's defaults apply). Static data: vibration in flight\n\
-         # is measured by the filter itself (src/nav/adapt.rs).\n[imu]\n",
+         # Allan deviation, the model σ²(τ) = N²/τ + (2 ln 2/π)·B² + K²·τ/3 fitted to it by weighted\n\
+         # least squares (random walk N per axis; B and K on the three axes' mean Allan variance). The\n\
+         # bias instability as a Gauss–Markov process whose Allan deviation peaks at the flat minimum\n\
+         # 0.664·B: σ = 0.664·B / 0.6174, τ = τ_min / 1.89. Terms whose region is not in the data are\n\
+         # left out (the filter's defaults apply). Static data: vibration in flight is measured by the\n\
+         # filter itself (src/nav/adapt.rs).\n[imu]\n",
         src.display(),
         dt_s,
         samples as f64 * dt_s
@@ -86,26 +93,26 @@ fn toml_of(t: &[NoiseTerms; 6], samples: u64, dt_s: f64, src: &Path) -> String {
         "accel_vrw_mps_per_sqrt_h",
         axes(&|x| x.random_walk, 3, 60.0),
     );
-    let gm = |base: usize, k: f64| {
+    let gm = |p: &NoiseTerms, k: f64| {
         (
-            mean([0, 1, 2].map(|i| t[base + i].bias_instability.map(|b| b * 0.664 / 0.437 * k))),
-            mean([0, 1, 2].map(|i| t[base + i].tau_min_s.map(|x| x / 1.89))),
+            p.bias_instability.map(|b| b * 0.664 / GM_PEAK_ADEV * k),
+            p.tau_min_s.map(|x| x / 1.89),
         )
     };
-    let (g_b, g_tau) = gm(0, deg * 3600.0);
-    let (a_b, a_tau) = gm(3, 1e3 / 9.80665);
+    let (g_b, g_tau) = gm(&pooled[0], deg * 3600.0);
+    let (a_b, a_tau) = gm(&pooled[1], 1e3 / 9.80665);
     for (k, v) in [
         ("gyro_bias_instability_deg_per_h", g_b),
-        ("gyro_bias_corr_time_s", g_tau),
+        ("gyro_bias_corr_time_s", g_tau.filter(|_| g_b.is_some())),
         ("accel_bias_instability_mg", a_b),
-        ("accel_bias_corr_time_s", a_tau),
+        ("accel_bias_corr_time_s", a_tau.filter(|_| a_b.is_some())),
         (
             "gyro_bias_rw_deg_per_h_per_sqrt_h",
-            mean([0, 1, 2].map(|i| t[i].rate_random_walk)).map(|k| k * deg * 3600.0 * 60.0),
+            pooled[0].rate_random_walk.map(|k| k * deg * 3600.0 * 60.0),
         ),
         (
             "accel_bias_rw_mps2_per_sqrt_h",
-            mean([3, 4, 5].map(|i| t[i].rate_random_walk)).map(|k| k * 60.0),
+            pooled[1].rate_random_walk.map(|k| k * 60.0),
         ),
     ] {
         if let Some(v) = v {
@@ -146,7 +153,11 @@ pub fn allan(a: AllanArgs) -> anyhow::Result<()> {
     })?;
     let pts = s.result();
     let terms: [NoiseTerms; 6] = std::array::from_fn(|ch| identify(&pts, ch));
-    print_table(&pts, &terms, n, dt, irregular);
+    let pooled = [
+        identify_pooled(&pts, &[0, 1, 2]),
+        identify_pooled(&pts, &[3, 4, 5]),
+    ];
+    print_table(&pts, &terms, &pooled, n, dt, irregular);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)?;
         let mut w = create(&dir.join("allan.csv"))?;
@@ -171,18 +182,28 @@ pub fn allan(a: AllanArgs) -> anyhow::Result<()> {
                 fractional_sigma(p.blocks)
             )?;
         }
-        let walk: [Option<f64>; 6] = std::array::from_fn(|ch| terms[ch].random_walk);
+        let fits: [Option<_>; 6] = std::array::from_fn(|ch| fit(&pts, ch));
         std::fs::write(
             dir.join("allan.svg"),
-            navfuse::eval::plot::allan_svg(&pts, &walk)?,
+            navfuse::eval::plot::allan_svg(&pts, &fits)?,
         )?;
-        std::fs::write(dir.join("imu.toml"), toml_of(&terms, n, dt, &a.imu))?;
+        std::fs::write(
+            dir.join("imu.toml"),
+            toml_of(&terms, &pooled, n, dt, &a.imu),
+        )?;
         println!("wrote {}/allan.csv, allan.svg, imu.toml", dir.display());
     }
     Ok(())
 }
 
-fn print_table(pts: &[AllanPoint], terms: &[NoiseTerms; 6], n: u64, dt: f64, irregular: u64) {
+fn print_table(
+    pts: &[AllanPoint],
+    terms: &[NoiseTerms; 6],
+    pooled: &[NoiseTerms; 2],
+    n: u64,
+    dt: f64,
+    irregular: u64,
+) {
     let (g, acc) = (3600.0 * 180.0 / std::f64::consts::PI, 1e3 / 9.80665);
     println!(
         "{n} samples at {dt:.4} s ({:.0} s){}; overlapping Allan deviation:",
@@ -212,13 +233,20 @@ fn print_table(pts: &[AllanPoint], terms: &[NoiseTerms; 6], n: u64, dt: f64, irr
     }
     let deg = 180.0 / std::f64::consts::PI;
     for (ch, name) in [
-        "gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z",
+        "gyro x",
+        "gyro y",
+        "gyro z",
+        "accel x",
+        "accel y",
+        "accel z",
+        "gyros, 3 axes pooled",
+        "accels, 3 axes pooled",
     ]
     .iter()
     .enumerate()
     {
-        let t = &terms[ch];
-        let (rw, bi, rrw) = if ch < 3 {
+        let t = if ch < 6 { &terms[ch] } else { &pooled[ch - 6] };
+        let (rw, bi, rrw) = if ch < 3 || ch == 6 {
             (
                 t.random_walk
                     .map(|v| format!("ARW {:.4} °/√h", v * deg * 60.0)),

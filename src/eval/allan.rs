@@ -7,10 +7,17 @@
 //! [`FULL_M`] samples (the estimator's terms at those lags, a sub-sample of the fully overlapping
 //! sum), so memory stays within a few thousand values per axis for any length.
 //!
-//! Identification: angle/velocity random walk N from the −½-slope region, N = σ(τ)·√τ (the value
-//! at τ = 1 s of the fitted line); bias instability B = min σ / 0.664 (the flat minimum); rate
-//! random walk K from the +½-slope region, K = σ(τ)·√(3/τ). A region is the τs whose local log–log
-//! slope lies within ±0.15 of the expected one.
+//! Identification ([`fit`], [`identify`]): the three-term model σ²(τ) = N²/τ + (2 ln 2/π)·B² +
+//! K²·τ/3 (angle/velocity random walk N, bias instability B as flicker noise, rate random walk K;
+//! IEEE Std 952 Annex C) fitted to every τ by weighted least squares on σ², each point weighted by
+//! its estimate's variance under the model (iterated), the coefficients kept non-negative. The
+//! fit uses the whole curve where reading each term off its own slope region cannot: a flat
+//! region narrowed by its neighbours (the minimum of σ is then above 0.664·B: on the octave τs,
+//! +18 % and +24 % for the consumer and mid-grade IMUs of tests/allan_grades.rs, from their exact
+//! curves) and the few long τ that carry K. A term is
+//! reported only where it is above 3 σ of its fit and dominates the model at two τs or more.
+//! [`identify_pooled`] fits the three axes' mean variance, the filter's one value per sensor type.
+//! tests/allan_grades.rs checks it on three simulated grades whose terms are known.
 
 /// Lags up to this many samples use every sample; longer ones use integrals decimated by it.
 pub const FULL_M: usize = 256;
@@ -172,54 +179,180 @@ pub struct NoiseTerms {
     pub rate_random_walk: Option<f64>,
 }
 
-/// Reads the noise terms of channel `ch` off the points (see the module docs).
+/// The Allan variance of flicker noise per B²: σ² = (2 ln 2/π)·B², σ = 0.664·B.
+pub const FLICKER_AVAR: f64 = 2.0 * std::f64::consts::LN_2 / std::f64::consts::PI;
+
+/// The peak of a first-order Gauss–Markov process's Allan deviation per its steady-state σ (at
+/// τ = 1.89·T): 0.6174 (IEEE Std 952 Annex C gives 0.4365·√(q_c·T), q_c = 2σ²/T: 0.4365·√2·σ).
+/// A flat minimum read as such a process has σ = σ_min / 0.6174 and T = τ_min / 1.89.
+pub const GM_PEAK_ADEV: f64 = 0.6174;
+
+/// The fitted model σ²(τ) = N²/τ + (2 ln 2/π)·B² + K²·τ/3 of one channel: its coefficients
+/// [N², (2 ln 2/π)·B², K²/3] and their 1-σ uncertainties.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AllanFit {
+    pub coef: [f64; 3],
+    pub sigma: [f64; 3],
+}
+
+impl AllanFit {
+    /// The model's Allan deviation at τ.
+    pub fn adev(&self, tau_s: f64) -> f64 {
+        (self.coef[0] / tau_s + self.coef[1] + self.coef[2] * tau_s)
+            .max(0.0)
+            .sqrt()
+    }
+}
+
+/// The basis of the model at τ: white, flicker, rate random walk.
+fn basis(tau_s: f64) -> [f64; 3] {
+    [1.0 / tau_s, 1.0, tau_s]
+}
+
+/// Weighted least squares of the Allan variances on the terms in `on`, each point weighted by the
+/// inverse variance of its estimate, var(σ̂²) ≈ (2·f·σ²)² with f the fractional σ of the
+/// deviation and σ² the model's (iterated: weights from the data itself favour the points that
+/// came out low). Returns the coefficients, their covariance's diagonal and the χ².
+fn weighted_fit(
+    points: &[AllanPoint],
+    ch: usize,
+    on: [bool; 3],
+) -> Option<([f64; 3], [f64; 3], f64)> {
+    let idx: Vec<usize> = (0..3).filter(|&i| on[i]).collect();
+    let k = idx.len();
+    let mut model: Vec<f64> = points.iter().map(|p| p.adev[ch] * p.adev[ch]).collect();
+    let mut out = None;
+    for _ in 0..4 {
+        let mut ata = nalgebra::DMatrix::<f64>::zeros(k, k);
+        let mut atb = nalgebra::DVector::<f64>::zeros(k);
+        for (p, m) in points.iter().zip(&model) {
+            let sd = 2.0 * fractional_sigma(p.blocks) * m.max(f64::MIN_POSITIVE);
+            let w = 1.0 / (sd * sd);
+            let b = basis(p.tau_s);
+            let y = p.adev[ch] * p.adev[ch];
+            for (r, &i) in idx.iter().enumerate() {
+                atb[r] += w * b[i] * y;
+                for (c, &j) in idx.iter().enumerate() {
+                    ata[(r, c)] += w * b[i] * b[j];
+                }
+            }
+        }
+        // Columns of very different scale (1/τ against τ over six decades): equilibrate first.
+        let d: Vec<f64> = (0..k)
+            .map(|r| ata[(r, r)].sqrt().max(f64::MIN_POSITIVE))
+            .collect();
+        let scaled = nalgebra::DMatrix::from_fn(k, k, |r, c| ata[(r, c)] / (d[r] * d[c]));
+        let inv = scaled.try_inverse()?;
+        let mut coef = [0.0; 3];
+        let mut sigma = [0.0; 3];
+        for (r, &i) in idx.iter().enumerate() {
+            coef[i] = (0..k).map(|c| inv[(r, c)] * atb[c] / d[c]).sum::<f64>() / d[r];
+            sigma[i] = inv[(r, r)].max(0.0).sqrt() / d[r];
+        }
+        if !coef.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        let fit = AllanFit { coef, sigma };
+        model = points.iter().map(|p| fit.adev(p.tau_s).powi(2)).collect();
+        let chi2: f64 = points
+            .iter()
+            .zip(&model)
+            .map(|(p, m)| {
+                let sd = 2.0 * fractional_sigma(p.blocks) * m.max(f64::MIN_POSITIVE);
+                ((p.adev[ch] * p.adev[ch] - m) / sd).powi(2)
+            })
+            .sum();
+        out = Some((coef, sigma, chi2));
+    }
+    out
+}
+
+/// The non-negative weighted least-squares fit of the three-term model to channel `ch` (every
+/// subset of the terms is tried; the feasible one of least χ² is kept).
+pub fn fit(points: &[AllanPoint], ch: usize) -> Option<AllanFit> {
+    let mut best: Option<(AllanFit, f64)> = None;
+    for mask in 1u8..8 {
+        let on = [mask & 1 != 0, mask & 2 != 0, mask & 4 != 0];
+        if points.len() < on.iter().filter(|&&x| x).count() + 1 {
+            continue;
+        }
+        if let Some((coef, sigma, chi2)) = weighted_fit(points, ch, on) {
+            if coef.iter().all(|&c| c >= 0.0) && best.as_ref().is_none_or(|b| chi2 < b.1) {
+                best = Some((AllanFit { coef, sigma }, chi2));
+            }
+        }
+    }
+    best.map(|b| b.0)
+}
+
+/// Reads the noise terms of channel `ch` off the points (see the module docs): the model fitted
+/// by [`fit`]; a term is reported where it is significant (above 3 σ of its fit: the σ assumes
+/// independent points, and a flicker curve's last τs can rise like a rate random walk) and dominates the
+/// model (at least half of σ²) at two τs of the data or more — otherwise its region is not in the
+/// data (one τ, the last ones have a handful of blocks, would let one high point invent a term).
 pub fn identify(points: &[AllanPoint], ch: usize) -> NoiseTerms {
     let mut t = NoiseTerms::default();
     if points.len() < 3 {
         return t;
     }
-    let slope = |k: usize| {
-        let (a, b) = (&points[k], &points[k + 1]);
-        (b.adev[ch] / a.adev[ch]).ln() / (b.tau_s / a.tau_s).ln()
+    let Some(f) = fit(points, ch) else {
+        return t;
     };
-    let slopes: Vec<f64> = (0..points.len() - 1).map(slope).collect();
-    let in_region = |k: usize, s0: f64| {
-        // Both neighbouring segments (where they exist) within ±0.15 of the slope.
-        let left = k == 0 || (slopes[k - 1] - s0).abs() < 0.15;
-        let right = k >= slopes.len() || (slopes[k] - s0).abs() < 0.15;
-        left && right && !(k == 0 && k >= slopes.len())
+    let shown = |i: usize| {
+        f.coef[i] > 3.0 * f.sigma[i]
+            && points
+                .iter()
+                .filter(|p| {
+                    let b = basis(p.tau_s);
+                    let total: f64 = (0..3).map(|j| f.coef[j] * b[j]).sum();
+                    f.coef[i] * b[i] >= 0.5 * total
+                })
+                .count()
+                >= 2
     };
-    let median = |mut v: Vec<f64>| -> Option<f64> {
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        Some(v[v.len() / 2])
-    };
-    t.random_walk = median(
-        (0..points.len())
-            .filter(|&k| in_region(k, -0.5))
-            .map(|k| points[k].adev[ch] * points[k].tau_s.sqrt())
-            .collect(),
-    );
-    t.rate_random_walk = median(
-        (0..points.len())
-            .filter(|&k| in_region(k, 0.5))
-            .map(|k| points[k].adev[ch] * (3.0 / points[k].tau_s).sqrt())
-            .collect(),
-    );
-    // The flat minimum: a local minimum, not the last point (a curve still falling has none).
+    if shown(0) {
+        t.random_walk = Some(f.coef[0].sqrt());
+    }
+    if shown(1) {
+        t.bias_instability = Some((f.coef[1] / FLICKER_AVAR).sqrt());
+    }
+    // The τ of the data's minimum: a local minimum, not an end (a curve still falling has none);
+    // it sets the Gauss–Markov correlation time written for the filter.
     if let Some((k, p)) = points
         .iter()
         .enumerate()
         .min_by(|a, b| a.1.adev[ch].total_cmp(&b.1.adev[ch]))
     {
         if k + 1 < points.len() && k > 0 {
-            t.bias_instability = Some(p.adev[ch] / 0.664);
             t.tau_min_s = Some(p.tau_s);
         }
     }
+    if shown(2) {
+        t.rate_random_walk = Some((3.0 * f.coef[2]).sqrt());
+    }
     t
+}
+
+/// The noise terms common to channels `chs` (the three axes of one sensor type, whose terms the
+/// filter takes as one value): the model fitted to their mean Allan variance, which has the
+/// channels' independent blocks together.
+pub fn identify_pooled(points: &[AllanPoint], chs: &[usize]) -> NoiseTerms {
+    if chs.is_empty() {
+        return NoiseTerms::default();
+    }
+    let pooled: Vec<AllanPoint> = points
+        .iter()
+        .map(|p| {
+            let v = chs.iter().map(|&c| p.adev[c] * p.adev[c]).sum::<f64>() / chs.len() as f64;
+            AllanPoint {
+                tau_s: p.tau_s,
+                adev: [v.sqrt(); 6],
+                terms: p.terms * chs.len() as u64,
+                blocks: p.blocks * chs.len() as f64,
+            }
+        })
+        .collect();
+    identify(&pooled, 0)
 }
 
 /// The 1-σ fractional uncertainty of an overlapping Allan deviation with `blocks` independent
@@ -283,9 +416,9 @@ mod tests {
         let p = series(720_000, q, k);
         let t = identify(&p, 3);
         let kk = t.rate_random_walk.expect("a +½ region");
-        // One 2-hour realization: only a few independent blocks on the +½ slope (measured K 0.73e-4,
-        // N 0.9995e-3, minimum at 20.5 s).
-        assert!((kk / k - 1.0).abs() < 0.35, "K {kk} vs {k}");
+        // One 2-hour realization, few independent blocks on the +½ slope: the fit measured K
+        // 0.905e-4 (the slope-region median before it, 0.73e-4), N 1.0003e-3, minimum at 20.5 s.
+        assert!((kk / k - 1.0).abs() < 0.15, "K {kk} vs {k}");
         assert!((t.random_walk.unwrap() / q - 1.0).abs() < 0.05);
         // The crossing of q/√τ and K·√(τ/3): τ = √3·q/K ≈ 17 s.
         let tm = t.tau_min_s.unwrap();

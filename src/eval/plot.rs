@@ -537,11 +537,11 @@ pub fn heading_runs_svg(title: &str, runs: &[Vec<(f64, f64)>]) -> Result<String,
 }
 
 /// Allan deviations against τ on log–log axes: one panel for the gyros [°/h], one for the
-/// accelerometers [mg], each axis a line with its ±1σ band; the identified random-walk
-/// line (slope −½) dashed over each.
+/// accelerometers [mg], each axis a line with its ±1σ band; the fitted noise model
+/// (src/eval/allan.rs, [`super::allan::fit`]) dashed over each.
 pub fn allan_svg(
     points: &[super::allan::AllanPoint],
-    walk: &[Option<f64>; 6],
+    fits: &[Option<super::allan::AllanFit>; 6],
 ) -> Result<String, PlotError> {
     let mut svg = String::new();
     if points.is_empty() {
@@ -609,10 +609,16 @@ pub fn allan_svg(
                         ))
                         .map_err(err)?;
                 }
-                if let Some(n) = walk[ch] {
+                // The fitted model N²/τ + (2 ln 2/π)B² + K²τ/3 over the data.
+                if let Some(f) = &fits[ch] {
+                    let n = 64;
+                    let curve = (0..=n).map(|i| {
+                        let t = t0 * (t1 / t0).powf(i as f64 / n as f64);
+                        (t, (f.adev(t) * k).max(lo))
+                    });
                     chart
                         .draw_series(DashedLineSeries::new(
-                            [t0, t1].map(|t| (t, n / t.sqrt() * k)),
+                            curve,
                             4,
                             4,
                             color.mix(0.6).stroke_width(1),

@@ -5,5 +5,6 @@ pub mod errors;
 pub mod gnss;
 pub mod motion;
 pub mod scenario;
+pub mod static_imu;
 
 pub use scenario::{Scenario, SimulatedFlight};
