@@ -547,12 +547,14 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     );
     let imu_offset = t["timing"]["imu_offset_s"].as_float().unwrap();
     let tov = t["gnss"]["velocity_time_offset_s"].as_float().unwrap();
-    // Measured: latency 0.256 ± 0.004 s (the hand procedure read 0.21–0.24 off the same correlation,
-    // the in-flight estimator, whose "up" is not frozen in turns, 0.245; the issue asks 0.225 ± 0.02:
-    // not met), velocity −0.1275 s.
+    // Measured: latency 0.2623 ± 0.0034 s from the course of half-second position chords (from the
+    // receiver velocity's course 0.2557 ± 0.0035 s; from one-epoch chords, the hand procedure's
+    // 0.21–0.24, 0.214 ± 0.012 s), velocity −0.1275 s. The issue asks 0.225 ± 0.02, the hand value:
+    // the heading against the course on straight stretches says otherwise (replayed with the latency
+    // fixed: p95 of |yaw − course| 1.25° at 0.225 s, 0.66–0.69° at 0.256–0.265 s).
     println!("calibrated: imu_offset_s {imu_offset}, velocity_time_offset_s {tov}");
     assert!(
-        (imu_offset + 0.256).abs() < 0.005,
+        (imu_offset + 0.2623).abs() < 0.003,
         "imu_offset_s {imu_offset}"
     );
     assert!((tov + 0.125).abs() < 0.01, "velocity_time_offset_s {tov}");
@@ -580,8 +582,8 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
         .collect();
     println!("calibrated lever arm {lever:?}");
     assert!(lever.iter().all(|v| v.abs() < 0.1), "{lever:?}");
-    // Measured: largest error inside the 8 windows mean 7.39 m, max 20.33 m (hand-made config
-    // 7.40 / 19.60 m, installer only 7.58 / 20.43 m); yaw − course median 0.38°, p95 1.02°; 0 resets.
+    // Measured: largest error inside the 8 windows mean 7.33 m, max 20.30 m (hand-made config
+    // 7.40 / 19.60 m, installer only 7.57 / 20.39 m); yaw − course median 0.35°, p95 1.01°; 0 resets.
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,
@@ -592,10 +594,10 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
     );
     assert_eq!(r.sum.non_finite_solutions, 0);
     assert_eq!(r.sum.engine.resets, 0);
-    assert!(o.mean_max_inside_m < 7.7, "mean {}", o.mean_max_inside_m);
-    assert!(o.max_max_inside_m < 21.1, "max {}", o.max_max_inside_m);
-    assert!(r.course.median_abs_deg < 0.5, "{:?}", r.course);
-    assert!(r.course.p95_abs_deg < 1.2, "{:?}", r.course);
+    assert!(o.mean_max_inside_m < 7.6, "mean {}", o.mean_max_inside_m);
+    assert!(o.max_max_inside_m < 20.8, "max {}", o.max_max_inside_m);
+    assert!(r.course.median_abs_deg < 0.45, "{:?}", r.course);
+    assert!(r.course.p95_abs_deg < 1.15, "{:?}", r.course);
 }
 
 #[test]
@@ -628,15 +630,15 @@ fn calibrate_finds_the_drive_s_mounting_from_the_course() {
         "mounting from the course {m:?} (installer [0, -6.79, 5.35]); outages largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°",
         o.mean_max_inside_m, o.max_max_inside_m, r.course.median_abs_deg
     );
-    // THEN the pitch and yaw come back near the installer's (measured −6.919°, 5.892°: 0.13° and
-    // 0.54° from the installer's; from the installer's base it finds 5.736° too),
-    assert!((m[1] + 6.919).abs() < 0.05, "{m:?}");
-    assert!((m[2] - 5.892).abs() < 0.05, "{m:?}");
-    // AND the drive navigates as with the installer's mounting (measured 7.42 / 20.78 m; with the
-    // installer's mounting calibrated 7.47 / 20.76 m).
+    // THEN the pitch and yaw come back near the installer's (measured −6.848°, 5.807°: 0.06° and
+    // 0.46° from the installer's; −6.919° and 5.892° with the velocity-timed latency of 0.256 s),
+    assert!((m[1] + 6.848).abs() < 0.05, "{m:?}");
+    assert!((m[2] - 5.807).abs() < 0.05, "{m:?}");
+    // AND the drive navigates as with the installer's mounting (measured 7.29 / 20.37 m; with the
+    // installer's mounting calibrated 7.33 / 20.30 m).
     assert_eq!(r.sum.engine.resets, 0);
-    assert!(o.mean_max_inside_m < 7.6, "{o:?}");
-    assert!(o.max_max_inside_m < 21.1, "{o:?}");
+    assert!(o.mean_max_inside_m < 7.55, "{o:?}");
+    assert!(o.max_max_inside_m < 20.8, "{o:?}");
 }
 
 #[test]

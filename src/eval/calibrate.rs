@@ -309,6 +309,25 @@ fn moving_noise(
     })
 }
 
+/// Chords of about half a second (at least one epoch): on the drive's 4 Hz RTK a one-epoch chord
+/// (0.25 s, 2.5 m at 10 m/s) leaves a course rate so noisy that the latency came out 0.214 ± 0.012 s,
+/// two epochs 0.262 ± 0.003 s, three and four 0.264 / 0.266 s; the in-flight velocity-based estimator
+/// says 0.256 s, and the heading against the course on straight stretches is steadiest at 0.256–0.265.
+fn chord_epochs(gnss: &[GnssFix]) -> usize {
+    let dt = median_of(
+        gnss.windows(2)
+            .take(2000)
+            .map(|w| w[1].t_s - w[0].t_s)
+            .filter(|d| *d > 0.0)
+            .collect(),
+    );
+    if dt.is_finite() && dt > 0.0 {
+        ((0.5 / dt).round() as usize).clamp(1, 10)
+    } else {
+        1
+    }
+}
+
 /// Runs the timing estimator over the whole record in time order.
 fn timing(imu: &[ImuIncrement], gnss: &[GnssFix]) -> TimingEstimator {
     let mut e = TimingEstimator::new(TimingConfig {
@@ -317,6 +336,8 @@ fn timing(imu: &[ImuIncrement], gnss: &[GnssFix]) -> TimingEstimator {
         // Report an estimate however uncertain; the caller decides what to write from its σ.
         max_sigma_s: 1.0,
         gated_up: true,
+        // The course of the positions, as the hand procedure: no receiver velocity filter enters.
+        course_chord_epochs: chord_epochs(gnss),
         ..TimingConfig::default()
     });
     let mut g = gnss.iter().peekable();
@@ -416,8 +437,9 @@ mod tests {
 
     #[test]
     fn latency_and_velocity_time_of_validity_are_recovered_on_simulated_flights() {
-        // Measured (31 seeds each at 0.05, 0.15, 0.3 s): worst latency error 5.3 ms (estimates
-        // consistently ~5 ms short; the issue's goal of 5 ms is missed by that), velocity offset 2.8 ms.
+        // Measured (31 seeds each at 0.05, 0.15, 0.3 s): worst latency error 3.25 ms from the
+        // chords of the positions (from the velocity's course before them: 5.3 ms, consistently
+        // ~5 ms short), velocity offset 2.8 ms; the issue asks 5 and 10 ms.
         let mut worst = (0.0f64, 0.0f64);
         for latency in [0.05, 0.15, 0.3] {
             for seed in 1..=31 {
@@ -434,7 +456,7 @@ mod tests {
             "worst latency error {:.5} s, velocity offset {:.5} s",
             worst.0, worst.1
         );
-        assert!(worst.0 < 0.006, "latency off by {} s", worst.0);
+        assert!(worst.0 < 0.0045, "latency off by {} s", worst.0);
         assert!(worst.1 < 0.01, "velocity offset off by {} s", worst.1);
     }
 

@@ -27,6 +27,13 @@
 //! late. This is the hand procedure of
 //! config/flights/rtklibexplorer-drive-0708.toml, run continuously.
 //!
+//! With `course_chord_epochs` = k (`navfuse calibrate`) the course rate comes from chords of the
+//! positions instead: the chords p[i−k]→p[i] and p[i]→p[i+k] point along the course at their
+//! midpoints (exactly, for a constant turn rate), so r = Δ(chord direction) / (midpoint interval) and neither
+//! the velocity nor its time of validity enters. A receiver's velocity may be smoothed so that its
+//! course lags in a turn by more than the pure shift τ_v fitted on its accelerations; the RTK
+//! positions carry no such filter.
+//!
 //! Valid for vehicles whose course follows their heading over a turn (cars, fixed wings, helicopters in
 //! forward flight; sideslip that is constant over the half-second window cancels in the difference).
 
@@ -52,6 +59,10 @@ pub struct TimingConfig {
     pub min_turn_rad2_s2: f64,
     /// σ below which an estimate is used [s].
     pub max_sigma_s: f64,
+    /// Take the course rate from chords of the positions spanning this many epochs instead of the
+    /// velocity (`navfuse calibrate`; see the module docs); 0: from the velocity. Epochs without a
+    /// position then do not enter.
+    pub course_chord_epochs: usize,
     /// Freeze the "up" estimate while turning (`navfuse calibrate`). Off in the filter: switching it
     /// on there changed the in-flight estimate's convergence on the drive (the installer-only config
     /// lost its heading), which has not been studied yet.
@@ -67,6 +78,7 @@ impl Default for TimingConfig {
             min_speed_mps: 3.0,
             min_turn_rad2_s2: 2.0,
             max_sigma_s: 0.01,
+            course_chord_epochs: 0,
             gated_up: false,
         }
     }
@@ -105,6 +117,8 @@ pub struct TimingEstimator {
     up_lp: Option<Vector3<f64>>,
     /// The last three GNSS epochs.
     epochs: VecDeque<Epoch>,
+    /// The last 2k + 1 positions (time, NED) for the chords of k epochs.
+    chord: VecDeque<(f64, Vector3<f64>)>,
     /// Course-rate triples waiting for IMU data past them: (t_a, t_b, course rate).
     waiting: VecDeque<(f64, f64, f64)>,
     /// Per lag: n, Σe, Σe² with e = r − x_L.
@@ -132,6 +146,7 @@ impl TimingEstimator {
             psi_now: 0.0,
             up_lp: None,
             epochs: VecDeque::new(),
+            chord: VecDeque::new(),
             waiting: VecDeque::new(),
             n: 0,
             sum_e: vec![0.0; lags],
@@ -304,6 +319,10 @@ impl TimingEstimator {
         } else {
             Some(vel_offset_s)
         };
+        if self.cfg.imu_latency && self.cfg.course_chord_epochs > 0 {
+            self.push_chord_epoch(t_s, pos_ned);
+            return;
+        }
         if let (true, Some(vel_offset_s)) = (self.cfg.imu_latency, tv) {
             let speed = |v: &Vector3<f64>| v.x.hypot(v.y);
             if speed(&a.v_n) >= self.cfg.min_speed_mps
@@ -319,6 +338,43 @@ impl TimingEstimator {
                     self.waiting.pop_front();
                 }
             }
+        }
+    }
+
+    /// The course rate from two chords of k epochs each, p[0]→p[k] and p[k]→p[2k]: each points
+    /// along the course at its midpoint, so the rate holds between the two midpoints.
+    fn push_chord_epoch(&mut self, t_s: f64, pos_ned: Option<Vector3<f64>>) {
+        let k = self.cfg.course_chord_epochs;
+        let Some(p) = pos_ned else {
+            self.chord.clear();
+            return;
+        };
+        if self
+            .chord
+            .back()
+            .is_some_and(|&(t, _)| t_s <= t || t_s - t > 2.5)
+        {
+            self.chord.clear();
+        }
+        self.chord.push_back((t_s, p));
+        if self.chord.len() > 2 * k + 1 {
+            self.chord.pop_front();
+        }
+        if self.chord.len() < 2 * k + 1 {
+            return;
+        }
+        let ((t0, p0), (t1, p1), (t2, p2)) = (self.chord[0], self.chord[k], self.chord[2 * k]);
+        let (c1, c2) = (p1 - p0, p2 - p1);
+        let (d1, d2) = (t1 - t0, t2 - t1);
+        let min = self.cfg.min_speed_mps;
+        if d1 <= 1e-3 || d2 <= 1e-3 || c1.xy().norm() < min * d1 || c2.xy().norm() < min * d2 {
+            return;
+        }
+        let (ta, tb) = (0.5 * (t0 + t1), 0.5 * (t1 + t2));
+        let r = super::rotation::wrap_pi(c2.y.atan2(c2.x) - c1.y.atan2(c1.x)) / (tb - ta);
+        self.waiting.push_back((ta, tb, r));
+        if self.waiting.len() > 64 {
+            self.waiting.pop_front();
         }
     }
 
@@ -406,7 +462,11 @@ mod tests {
     /// A car on a sinuous road: heading ψ(t) = 0.6·sin(0.3 t) + 0.3·sin(0.71 t), speed 10 m/s, GNSS at
     /// `rate` Hz whose velocity is that of `tau_v` after the stamp, an IMU at 100 Hz stamped `lat` late.
     fn drive(rate: f64, tau_v: f64, lat: f64) -> TimingEstimator {
-        let mut e = TimingEstimator::new(TimingConfig::default());
+        drive_with(TimingConfig::default(), rate, tau_v, lat)
+    }
+
+    fn drive_with(cfg: TimingConfig, rate: f64, tau_v: f64, lat: f64) -> TimingEstimator {
+        let mut e = TimingEstimator::new(cfg);
         let psi = |t: f64| 0.6 * (0.3 * t).sin() + 0.3 * (0.71 * t).sin();
         let rate_of = |t: f64| 0.18 * (0.3 * t).cos() + 0.213 * (0.71 * t).cos();
         let speed = 10.0;
@@ -453,6 +513,28 @@ mod tests {
                 (v.value_s - tau_v).abs() < tol,
                 "{rate} Hz: {v:?} vs {tau_v}"
             );
+        }
+    }
+
+    #[test]
+    fn the_course_of_position_chords_gives_the_latency_whatever_the_velocity_says() {
+        // The velocity 0.3 s off its stamp and told nothing of it: from the chords of the positions
+        // the latency comes out better than from a right velocity (measured errors, chords of one
+        // and two epochs: 4 Hz −0.002 / −0.005 ms, 10 Hz +0.0002 / +0.0007 ms, 1 Hz −0.15 / −0.46
+        // ms; from the velocity −0.5, −0.04 and −10 ms).
+        for k in [1, 2] {
+            let cfg = TimingConfig {
+                course_chord_epochs: k,
+                velocity_offset: false,
+                ..TimingConfig::default()
+            };
+            for (rate, lat, tol) in [(4.0, 0.225, 1e-4), (10.0, -0.1, 1e-4), (1.0, 0.05, 5e-4)] {
+                let l = drive_with(cfg, rate, -0.3, lat)
+                    .imu_latency()
+                    .expect("latency found");
+                println!("chords of {k}, {rate} Hz: latency {l:?} (true {lat})");
+                assert!((l.value_s - lat).abs() < tol, "{rate} Hz: {l:?} vs {lat}");
+            }
         }
     }
 
