@@ -44,22 +44,32 @@ fn sim_replay_compare_and_determinism() {
     for f in ["imu.csv", "gnss.csv", "truth.csv", "config.toml"] {
         assert!(d.join(f).exists(), "{f}");
     }
-    let replay = |out: &str| {
-        navfuse(&[
+    let replay_with = |out: &str, extra: &[&str]| {
+        let (imu, gnss, cfg, out, truth) = (
+            p(d, "imu.csv"),
+            p(d, "gnss.csv"),
+            p(d, "config.toml"),
+            p(d, out),
+            p(d, "truth.csv"),
+        );
+        let mut args = vec![
             "replay",
             "--imu",
-            &p(d, "imu.csv"),
+            &imu,
             "--gnss",
-            &p(d, "gnss.csv"),
+            &gnss,
             "--config",
-            &p(d, "config.toml"),
+            &cfg,
             "--out",
-            &p(d, out),
+            &out,
             "--reference",
-            &p(d, "truth.csv"),
+            &truth,
             "--json",
-        ])
+        ];
+        args.extend_from_slice(extra);
+        navfuse(&args)
     };
+    let replay = |out: &str| replay_with(out, &[]);
     let o = replay("sol1.csv");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -68,12 +78,26 @@ fn sim_replay_compare_and_determinism() {
     // `navfuse sim` starts the heading unknown: the replay aligns it in flight.
     assert!(v["modes"]["first_aligned_s"].as_f64().is_some(), "{v}");
     assert!(v["errors_aligned"]["yaw_deg"]["rms"].as_f64().unwrap() < 0.5);
-    // The same inputs give bit-identical outputs.
+    // The same inputs give bit-identical outputs, with the IMU parsed and the solution written on
+    // threads of their own (the default) or all on one thread.
     assert!(replay("sol2.csv").status.success());
-    assert_eq!(
-        std::fs::read(d.join("sol1.csv")).unwrap(),
-        std::fs::read(d.join("sol2.csv")).unwrap()
+    assert!(
+        replay_with("sol3.csv", &["--single-thread"])
+            .status
+            .success()
     );
+    let sol1 = std::fs::read(d.join("sol1.csv")).unwrap();
+    assert!(sol1.len() > 100_000);
+    assert_eq!(sol1, std::fs::read(d.join("sol2.csv")).unwrap());
+    assert_eq!(sol1, std::fs::read(d.join("sol3.csv")).unwrap());
+    // A full disk is a clear error from the writer's thread, not a panic or a silent loss.
+    if Path::new("/dev/full").exists() {
+        let o = replay_sim(d, "config.toml", &["--out", "/dev/full"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success());
+        assert!(err.contains("writing the solution"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
     let o = navfuse(&[
         "compare",
         "--solution",

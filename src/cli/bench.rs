@@ -5,7 +5,10 @@
 //!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring), once
 //!    given without the calibration block (15 states: what that state costs, in the same run), and
 //!    once given with the time-offset and lever-arm states on from the start.
-//! 2. The full replay from CSV files (parsing included, no solution written).
+//! 2. The full replay from CSV files (parsing included, no solution written), and end to end with
+//!    the heading given and the solution CSV written at every sample: with the IMU parsed and the
+//!    solution written on threads of their own (the default, src/cli/pipeline.rs), and all on one
+//!    thread (`--single-thread`).
 //! 3. Peak memory of `navfuse replay` on a log and on one four times as long, each in a child process.
 
 use super::files::{create, peak_rss_kib};
@@ -144,26 +147,32 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         toml::to_string_pretty(&super::sim_cmd::config_for(&sc, Some(yaw_deg))?)?,
     )?;
     let sol_path = dir.join("solution.csv");
-    let mut out_rates = Vec::new();
-    for _ in 0..repeat {
-        let (_, r, _) = child_replay(
-            &dir,
-            &[
+    // Parsing and writing on threads of their own (the default), then all on the navigation
+    // thread (`--single-thread`, one core's figure).
+    for (label, extra) in [
+        ("I/O threads", None),
+        ("one thread", Some("--single-thread")),
+    ] {
+        let mut out_rates = Vec::new();
+        for _ in 0..repeat {
+            let mut args: Vec<&std::ffi::OsStr> = vec![
                 "--config".as_ref(),
                 cfg_path.as_os_str(),
                 "--out".as_ref(),
                 sol_path.as_os_str(),
-            ],
-        )?;
-        out_rates.push(r);
+            ];
+            args.extend(extra.map(std::ffi::OsStr::new));
+            let (_, r, _) = child_replay(&dir, &args)?;
+            out_rates.push(r);
+        }
+        let m = median(out_rates);
+        println!(
+            "  replay from CSV (heading given), solution CSV at every sample, {label:<11}: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone (heading given, {:.3} µs)",
+            1e6 / m,
+            engine_given / m,
+            1e6 / engine_given
+        );
     }
-    let m = median(out_rates);
-    println!(
-        "  replay from CSV (heading given), solution CSV at every sample: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone (heading given, {:.3} µs)",
-        1e6 / m,
-        engine_given / m,
-        1e6 / engine_given
-    );
     drop(f);
     let (_, f4) = bench_flight(4.0 * seconds, 200.0)?;
     let dir4 = dir.join("x4");

@@ -9,6 +9,7 @@ mod eval_cmd;
 mod files;
 mod imu_cmd;
 mod node_cmd;
+mod pipeline;
 mod post_cmd;
 mod post_report;
 mod replay_cmd;
@@ -142,6 +143,10 @@ pub enum Cmd {
         /// Write every measurement update report (innovation, σ, test ratio, verdict) to this CSV.
         #[arg(long)]
         reports: Option<PathBuf>,
+        /// Parse the IMU log and write the solution on the navigation thread itself (by default
+        /// each has a thread of its own; the output is the same).
+        #[arg(long)]
+        single_thread: bool,
     },
     /// Score a solution against a truth or reference file.
     Compare {
@@ -450,6 +455,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             reference_point,
             json,
             reports,
+            single_thread,
         } => match (recording, imu, gnss, to_pty) {
             (Some(recording), _, _, to_pty) => {
                 node_cmd::replay_recording(node_cmd::RecordingArgs {
@@ -480,6 +486,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 reference_point,
                 json,
                 reports,
+                single_thread,
             }),
             _ => Err(anyhow::anyhow!(
                 "replay needs --imu and --gnss, or --recording"

@@ -29,6 +29,14 @@ pub struct ReplayArgs {
     pub json: bool,
     /// Write every measurement update report here (CSV).
     pub reports: Option<PathBuf>,
+    /// Parsing and writing on the navigation thread (src/cli/pipeline.rs).
+    pub single_thread: bool,
+}
+
+/// The solution CSV: written on this thread, or behind it on one of its own.
+enum SolutionOut {
+    Here(std::io::BufWriter<std::fs::File>),
+    Behind(super::pipeline::WriteBehind),
 }
 
 /// When the solution left `align` and whether it fell back.
@@ -123,6 +131,11 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     }
     let imu =
         ImuLogReader::new(open(&a.imu)?).with_context(|| format!("reading {}", a.imu.display()))?;
+    let imu: Box<dyn Iterator<Item = _>> = if a.single_thread {
+        Box::new(imu)
+    } else {
+        Box::new(super::pipeline::read_ahead(imu))
+    };
     let gnss = GnssLogReader::new(open(&a.gnss)?)
         .with_context(|| format!("reading {}", a.gnss.display()))?;
     let truth = match &a.reference {
@@ -143,7 +156,11 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         Some(p) => {
             let mut w = create(p)?;
             writeln!(w, "{}", solution_header(cfg.calibration_states()))?;
-            Some(w)
+            Some(if a.single_thread {
+                SolutionOut::Here(w)
+            } else {
+                SolutionOut::Behind(super::pipeline::WriteBehind::new(w, calib_cols))
+            })
         }
         None => None,
     };
@@ -191,8 +208,13 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         }
         if let Some(w) = writer.as_mut() {
             if s.t_s >= next_out - 1e-9 {
-                if let Err(e) = write_solution_row(w, s, calib_cols) {
-                    write_err.get_or_insert(e);
+                match w {
+                    SolutionOut::Here(w) => {
+                        if let Err(e) = write_solution_row(w, s, calib_cols) {
+                            write_err.get_or_insert(e);
+                        }
+                    }
+                    SolutionOut::Behind(w) => w.push(s),
                 }
                 next_out = if period > 0.0 { s.t_s + period } else { s.t_s };
             }
@@ -209,16 +231,19 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
             o.push(&at(s), reps);
         }
     })?;
-    let wall = t_wall.elapsed().as_secs_f64();
     if let Some(e) = write_err {
         return Err(e).context("writing the solution");
     }
-    if let Some(mut w) = writer {
-        w.flush().context("writing the solution")?;
+    match writer {
+        Some(SolutionOut::Here(mut w)) => w.flush().context("writing the solution")?,
+        Some(SolutionOut::Behind(w)) => w.finish().context("writing the solution")?,
+        None => {}
     }
     if let Some(mut w) = rep_writer {
         w.flush().context("writing the reports")?;
     }
+    // After the last row is written: the time a user waits for the file.
+    let wall = t_wall.elapsed().as_secs_f64();
     let errors = cmp.map(|c| c.finish());
     let errors_aligned = cmp_aligned.map(|c| c.finish());
     let outages = outage_scorer.map(|s| s.finish());

@@ -151,6 +151,7 @@ pub fn demo(scenario: &str, seed: u64, out: Option<PathBuf>) -> anyhow::Result<(
         reference_point: super::ReferencePoint::Imu,
         json: false,
         reports: None,
+        single_thread: false,
     });
     if temp {
         let _ = std::fs::remove_dir_all(&dir);
