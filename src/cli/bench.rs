@@ -1,6 +1,6 @@
 //! `navfuse bench`: replay throughput and memory, printed as figures (medians of repeated runs).
 //!
-//! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS), the default filter (19
+//! 1. The engine alone on an in-memory flight (200 Hz IMU, 10 Hz GNSS), the default filter (16
 //!    states: it carries the time-offset state, which switches itself on).
 //!    Once with the heading given, once unknown (the GSF bank aligns it, then keeps monitoring), once
 //!    given without the calibration block (15 states: what that state costs, in the same run), and
@@ -75,7 +75,7 @@ fn child_replay(dir: &Path, extra: &[&std::ffi::OsStr]) -> anyhow::Result<(f64, 
 pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     let repeat = repeat.max(1);
     println!(
-        "navfuse bench: {seconds:.0} s survey flight, IMU 200 Hz, GNSS 10 Hz, mid-grade MEMS, the default filter (19 states: the time-offset state switches itself on)"
+        "navfuse bench: {seconds:.0} s survey flight, IMU 200 Hz, GNSS 10 Hz, mid-grade MEMS, the default filter (16 states: the time-offset state switches itself on)"
     );
     let (sc, f) = bench_flight(seconds, 200.0)?;
     let given = engine_config_for_sim(&f.traj, &ImuSpec::mems_mid_grade(), &sc.gnss, 5.0, 5.0, 1);

@@ -12,8 +12,8 @@
 //! - `BG`, `BA`: gyro [rad/s] and accelerometer [m/s²] bias, body frame, first-order Gauss–Markov
 //!   (random walk when τ = ∞);
 //! - `SG`, `SA` (21-state filter only): gyro and accelerometer scale-factor errors [-];
-//! - the calibration block (19- and 25-state filters, the last four states, [`idx::cal`]): the GNSS
-//!   time offset `δt` [s] (a measurement applied at filter time t describes the antenna at t − δt:
+//! - the calibration block ([`idx::cal`], after the IMU states): the GNSS time offset `δt` [s] (16-
+//!   and 22-state filters: it alone; 19 and 25: with the lever arm) (a measurement applied at filter time t describes the antenna at t − δt:
 //!   whatever latency the configuration and the timing estimator did not remove) and the correction
 //!   `δl^b` [m] to the configured lever arm, both random walks. Measurement model:
 //!   `p̃ = p + C_nb·(l + δl) − v^n·δt`, `ṽ = v_ant(l + δl) − a^n·δt`, with `a^n` the kinematic
@@ -42,22 +42,30 @@ pub mod idx {
     pub const N15: usize = 15;
     /// Size of the filter with gyro and accelerometer scale factors.
     pub const N21: usize = 21;
-    /// 15 states and the calibration block (time offset, lever-arm correction).
+    /// 15 states and the time offset (the default's: it switches itself on in motion).
+    pub const N16: usize = 16;
+    /// 21 states and the time offset.
+    pub const N22: usize = 22;
+    /// 15 states and the whole calibration block (time offset, lever-arm correction).
     pub const N19: usize = 19;
-    /// 21 states and the calibration block.
+    /// 21 states and the whole calibration block.
     pub const N25: usize = 25;
     /// Whether a filter of size `n` has the scale-factor states.
     pub const fn has_scale(n: usize) -> bool {
-        n == N21 || n == N25
+        n == N21 || n == N22 || n == N25
     }
-    /// Whether a filter of size `n` has the calibration block.
+    /// Whether a filter of size `n` has the calibration block (at least its time offset).
     pub const fn has_cal(n: usize) -> bool {
+        n == N16 || n == N22 || n == N19 || n == N25
+    }
+    /// Whether the calibration block of a filter of size `n` has the lever-arm correction.
+    pub const fn has_lever(n: usize) -> bool {
         n == N19 || n == N25
     }
     /// Index of the time offset in a filter of size `n` with the calibration block; the lever-arm
-    /// correction (x, y, z body) follows it.
+    /// correction (x, y, z body), where present, follows it.
     pub const fn cal(n: usize) -> usize {
-        n - 4
+        if has_scale(n) { N21 } else { N15 }
     }
 }
 
@@ -343,6 +351,7 @@ pub struct InitialSigma {
 impl<const N: usize> Eskf<N> {
     const HAS_SCALE: bool = idx::has_scale(N);
     const HAS_CAL: bool = idx::has_cal(N);
+    const HAS_LEVER: bool = idx::has_lever(N);
 
     pub fn new(
         nav: NavState,
@@ -352,8 +361,13 @@ impl<const N: usize> Eskf<N> {
         cov_interval_s: f64,
     ) -> Self {
         assert!(
-            N == idx::N15 || N == idx::N21 || N == idx::N19 || N == idx::N25,
-            "the filter has 15, 19, 21 or 25 states"
+            N == idx::N15
+                || N == idx::N21
+                || N == idx::N16
+                || N == idx::N22
+                || N == idx::N19
+                || N == idx::N25,
+            "the filter has 15, 16, 19, 21, 22 or 25 states"
         );
         let mut p = SMatrix::<f64, N, N>::zeros();
         for i in 0..3 {
@@ -395,13 +409,11 @@ impl<const N: usize> Eskf<N> {
             return;
         }
         let c = idx::cal(N);
-        for (k, s) in [
-            (c, time_offset_s),
-            (c + 1, lever_m),
-            (c + 2, lever_m),
-            (c + 3, lever_m),
-        ] {
-            self.set_uncorrelated_sigma(k, s);
+        self.set_uncorrelated_sigma(c, time_offset_s);
+        if Self::HAS_LEVER {
+            for k in c + 1..c + 4 {
+                self.set_uncorrelated_sigma(k, lever_m);
+            }
         }
         self.apply_floors();
     }
@@ -432,12 +444,17 @@ impl<const N: usize> Eskf<N> {
         }
         let c = idx::cal(N);
         let d = |i: usize| self.p[(i, i)].max(0.0).sqrt();
-        Some((d(c), Vector3::new(d(c + 1), d(c + 2), d(c + 3))))
+        let lever = if Self::HAS_LEVER {
+            Vector3::new(d(c + 1), d(c + 2), d(c + 3))
+        } else {
+            Vector3::zeros()
+        };
+        Some((d(c), lever))
     }
 
     /// The lever arm the measurement model uses: the configured one plus the estimated correction.
     fn lever(&self, configured_b: &Vector3<f64>) -> Vector3<f64> {
-        if Self::HAS_CAL {
+        if Self::HAS_LEVER {
             configured_b + self.err.dlever_b
         } else {
             *configured_b
@@ -636,8 +653,10 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_CAL {
             let c = idx::cal(N);
             qd[c] = self.model.q_time_offset * t;
-            for i in 1..4 {
-                qd[c + i] = self.model.q_lever * t;
+            if Self::HAS_LEVER {
+                for i in 1..4 {
+                    qd[c + i] = self.model.q_lever * t;
+                }
             }
         }
         // Φ·P·Φᵀ with Φ = I + F·t: A = P + t·F·P, then A·Φᵀ = A + t·(F·Aᵀ)ᵀ.
@@ -725,7 +744,9 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_CAL {
             let c = idx::cal(N);
             floor_n(c, 1, fl.time_offset_s2);
-            floor_n(c + 1, 3, fl.lever_m2);
+            if Self::HAS_LEVER {
+                floor_n(c + 1, 3, fl.lever_m2);
+            }
         }
         self.apply_ceilings();
         self.refresh_std();
@@ -760,7 +781,9 @@ impl<const N: usize> Eskf<N> {
         }
         if Self::HAS_CAL {
             cap(idx::cal(N), 1, 1.0);
-            cap(idx::cal(N) + 1, 3, 100.0);
+            if Self::HAS_LEVER {
+                cap(idx::cal(N) + 1, 3, 100.0);
+            }
         }
     }
 
@@ -779,7 +802,9 @@ impl<const N: usize> Eskf<N> {
             h.fixed_view_mut::<3, 3>(0, idx::VEL)
                 .copy_from(&(-Matrix3::identity() * self.time_offset()));
             h.fixed_view_mut::<3, 1>(0, c).copy_from(&(-self.nav.v_n));
-            h.fixed_view_mut::<3, 3>(0, c + 1).copy_from(&c_nb);
+            if Self::HAS_LEVER {
+                h.fixed_view_mut::<3, 3>(0, c + 1).copy_from(&c_nb);
+            }
         }
         h
     }
@@ -854,8 +879,10 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_CAL {
             let c = idx::cal(N);
             h.fixed_view_mut::<3, 1>(0, c).copy_from(&(-self.acc_n));
-            h.fixed_view_mut::<3, 3>(0, c + 1)
-                .copy_from(&(c_nb * skew(omega_ib_b) - skew(&w_in) * c_nb));
+            if Self::HAS_LEVER {
+                h.fixed_view_mut::<3, 3>(0, c + 1)
+                    .copy_from(&(c_nb * skew(omega_ib_b) - skew(&w_in) * c_nb));
+            }
         }
         h
     }
@@ -925,7 +952,9 @@ impl<const N: usize> Eskf<N> {
         if Self::HAS_CAL {
             let c = idx::cal(N);
             self.err.gnss_dt_s += dx[c];
-            self.err.dlever_b += dx.fixed_rows::<3>(c + 1);
+            if Self::HAS_LEVER {
+                self.err.dlever_b += dx.fixed_rows::<3>(c + 1);
+            }
         }
     }
 
@@ -1407,8 +1436,10 @@ mod tests {
         if idx::has_cal(N) {
             let c = idx::cal(N);
             d[c] = te.gnss_dt_s - ee.gnss_dt_s;
-            d.fixed_rows_mut::<3>(c + 1)
-                .copy_from(&(te.dlever_b - ee.dlever_b));
+            if idx::has_lever(N) {
+                d.fixed_rows_mut::<3>(c + 1)
+                    .copy_from(&(te.dlever_b - ee.dlever_b));
+            }
         }
         d
     }
@@ -1423,7 +1454,9 @@ mod tests {
         if idx::has_cal(N) {
             let c = idx::cal(N);
             s[c] = cal[0];
-            s[c + 1..].fill(cal[1]);
+            if idx::has_lever(N) {
+                s[c + 1..].fill(cal[1]);
+            }
         }
         s
     }
@@ -1539,6 +1572,8 @@ mod tests {
 
     #[test]
     fn error_dynamics_match_finite_differences_with_the_calibration_states() {
+        check_f::<16>();
+        check_f::<22>();
         check_f::<19>();
         check_f::<25>();
     }
@@ -1562,10 +1597,15 @@ mod tests {
         // than through the filter's own functions: the antenna (configured lever arm plus the state's
         // correction) in NED metres from a fixed origin, `gnss_dt_s` earlier; and its velocity.
         let meas = |e: &Eskf<N>| {
-            let (dt, dl) = if idx::has_cal(N) {
-                (e.err.gnss_dt_s, e.err.dlever_b)
+            let dt = if idx::has_cal(N) {
+                e.err.gnss_dt_s
             } else {
-                (0.0, Vector3::zeros())
+                0.0
+            };
+            let dl = if idx::has_lever(N) {
+                e.err.dlever_b
+            } else {
+                Vector3::zeros()
             };
             let l_b = lever + dl;
             let l_n = e.nav.q_nb * l_b;
@@ -1634,6 +1674,8 @@ mod tests {
     fn measurement_jacobians_match_finite_differences() {
         check_h::<15>();
         check_h::<21>();
+        check_h::<16>();
+        check_h::<22>();
         check_h::<19>();
         check_h::<25>();
     }

@@ -96,7 +96,7 @@ fn boxminus<const N: usize>(a: &Nominal, b: &Nominal) -> SVector<f64, N> {
             d[15 + i] = a.err.sg_b[i] - b.err.sg_b[i];
             d[18 + i] = a.err.sa_b[i] - b.err.sa_b[i];
         }
-        if idx::has_cal(N) {
+        if idx::has_lever(N) {
             d[idx::cal(N) + 1 + i] = a.err.dlever_b[i] - b.err.dlever_b[i];
         }
     }

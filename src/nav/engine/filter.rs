@@ -1,28 +1,35 @@
-//! The error-state filter with 15 or 21 states, with or without the calibration block, behind one type.
+//! The error-state filter with 15 or 21 states, with or without the calibration block (the time offset
+//! alone, or with the lever arm), behind one type.
 
 use super::super::earth::Geodetic;
 use super::super::eskf::{Eskf, ProcessModel, SensorErrors, StateStd, UpdateReport, idx};
 use super::super::mech::{ImuIncrement, NavState};
 use nalgebra::Vector3;
 
-/// The filter with 15 or 21 states, and either with the calibration block (19, 25).
+/// The filter with 15 or 21 states, and either with the time offset (16, 22) or the whole
+/// calibration block (19, 25).
 #[derive(Debug, Clone)]
 pub enum Filter {
     S15(Box<Eskf<{ idx::N15 }>>),
     S21(Box<Eskf<{ idx::N21 }>>),
+    S16(Box<Eskf<{ idx::N16 }>>),
+    S22(Box<Eskf<{ idx::N22 }>>),
     S19(Box<Eskf<{ idx::N19 }>>),
     S25(Box<Eskf<{ idx::N25 }>>),
 }
 
 /// The filter of a size (scale factors, calibration block): `$make` is expanded once per size, so
 /// that the `Eskf<N>` it builds is inferred from the variant.
+/// `$cal`: the time offset (and, with `$lever`, the lever arm) as states.
 macro_rules! sized_filter {
-    ($scale:expr, $cal:expr, $make:expr) => {
-        match ($scale, $cal) {
-            (false, false) => Filter::S15(Box::new($make)),
-            (true, false) => Filter::S21(Box::new($make)),
-            (false, true) => Filter::S19(Box::new($make)),
-            (true, true) => Filter::S25(Box::new($make)),
+    ($scale:expr, $cal:expr, $lever:expr, $make:expr) => {
+        match ($scale, $cal, $lever) {
+            (false, false, _) => Filter::S15(Box::new($make)),
+            (true, false, _) => Filter::S21(Box::new($make)),
+            (false, true, false) => Filter::S16(Box::new($make)),
+            (true, true, false) => Filter::S22(Box::new($make)),
+            (false, true, true) => Filter::S19(Box::new($make)),
+            (true, true, true) => Filter::S25(Box::new($make)),
         }
     };
 }
@@ -34,6 +41,8 @@ macro_rules! with_filter {
         match $f {
             Filter::S15($k) => $body,
             Filter::S21($k) => $body,
+            Filter::S16($k) => $body,
+            Filter::S22($k) => $body,
             Filter::S19($k) => $body,
             Filter::S25($k) => $body,
         }

@@ -227,6 +227,7 @@ impl Engine {
         let mut f = sized_filter!(
             self.cfg.scale_factor_states,
             self.cfg.calib.any(),
+            self.cfg.calib.lever_arm,
             Eskf::new(nav, err, sigma, model, dt)
         );
         self.init_calibration(&mut f);
@@ -276,6 +277,7 @@ impl Engine {
         let mut f = sized_filter!(
             self.cfg.scale_factor_states,
             self.cfg.calib.any(),
+            self.cfg.calib.lever_arm,
             Eskf::with_covariance(nav, err, embed(p15, spec), model, dt)
         );
         self.init_calibration(&mut f);
