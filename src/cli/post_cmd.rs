@@ -167,6 +167,8 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
         Source::Csv { imu, gnss, opts } => {
             let imu_r = ImuLogReader::new(open(imu)?)
                 .with_context(|| format!("reading {}", imu.display()))?;
+            // Parsed ahead on a thread of its own, as in `navfuse replay` (src/cli/pipeline.rs).
+            let imu_r = super::pipeline::read_ahead(imu_r);
             let gnss_r = GnssLogReader::new(open(gnss)?)
                 .with_context(|| format!("reading {}", gnss.display()))?;
             let mut engine = Engine::new(ecfg);
