@@ -35,8 +35,12 @@ struct Grade {
     /// term required; `None` for K: its +½ region lies beyond a 2-hour record, and the
     /// identification must say so rather than invent one. Per axis [N, B]: N required, B checked
     /// where found.
+    /// Over seeds 1–8 (`NAVFUSE_ALLAN_SEEDS=8`) …
     pooled: [Option<f64>; 3],
     axis: [f64; 2],
+    /// … and, tighter, over the default seeds 1–3 (deterministic: measured + a small margin).
+    pooled_3: [Option<f64>; 3],
+    axis_3: [f64; 2],
 }
 
 /// Datasheet-like values. Consumer: a phone-class MEMS (ICM-20602-like); the rate random walk where
@@ -52,6 +56,9 @@ fn grades() -> [Grade; 3] {
             accel: accel(0.1, 0.1, 5.9e-3),
             pooled: [Some(0.003), Some(0.04), Some(0.18)],
             axis: [0.003, 0.07],
+            // Measured over seeds 1–3: N 0.1 %, B 1.9 % (per axis 4.4 %), K 10.0 %.
+            pooled_3: [Some(0.002), Some(0.025), Some(0.12)],
+            axis_3: [0.002, 0.05],
         },
         Grade {
             name: "mid-grade",
@@ -59,6 +66,9 @@ fn grades() -> [Grade; 3] {
             accel: accel(0.02, 0.01, 3.9e-4),
             pooled: [Some(0.003), Some(0.07), Some(0.28)],
             axis: [0.003, 0.14],
+            // Measured over seeds 1–3: N 0.1 %, B 4.8 % (per axis 12.6 %), K 16.8 %.
+            pooled_3: [Some(0.002), Some(0.055), Some(0.19)],
+            axis_3: [0.002, 0.135],
         },
         Grade {
             name: "tactical",
@@ -66,15 +76,18 @@ fn grades() -> [Grade; 3] {
             accel: accel(0.03, 0.025, 1e-5),
             pooled: [Some(0.003), Some(0.12), None],
             axis: [0.003, 0.24],
+            // Measured over seeds 1–3: N 0.1 %, B 10.8 % (per axis 21.9 %).
+            pooled_3: [Some(0.002), Some(0.115), None],
+            axis_3: [0.002, 0.23],
         },
     ]
 }
 
 const DT_S: f64 = 0.005;
 const SAMPLES: u64 = 2 * 3600 * 200;
-/// Seeds per grade: 3, or `NAVFUSE_ALLAN_SEEDS` for a longer study (the same limits apply; they
-/// were set over seeds 1–8: largest pooled errors N 0.1 %, B 3.0 / 5.7 / 10.8 %, K 16 / 25 % for
-/// consumer / mid-grade / tactical).
+/// Seeds per grade: 3, or `NAVFUSE_ALLAN_SEEDS` for a longer study (then the limits set over seeds
+/// 1–8 apply: largest pooled errors N 0.1 %, B 3.0 / 5.7 / 10.8 %, K 16 / 25 % for consumer /
+/// mid-grade / tactical).
 fn seeds() -> u64 {
     std::env::var("NAVFUSE_ALLAN_SEEDS")
         .ok()
@@ -101,7 +114,13 @@ fn three_grades_of_static_imu_give_back_their_noise_terms() {
     // Largest |error| and misses per (grade, per axis or pooled, term), for the summary.
     let mut worst: std::collections::BTreeMap<(usize, &str, usize), (f64, u32, u32)> =
         Default::default();
+    let default_seeds = seeds() <= 3;
     for (gi, g) in grades().iter().enumerate() {
+        let (pooled_lim, axis_lim) = if default_seeds {
+            (g.pooled_3, g.axis_3)
+        } else {
+            (g.pooled, g.axis)
+        };
         let truth = [g.gyro, g.gyro, g.gyro, g.accel, g.accel, g.accel];
         for seed in 1..=seeds() {
             let mut imu = StaticImuNoise::new(truth, DT_S, SAMPLES as f64 * DT_S, seed);
@@ -191,9 +210,9 @@ fn three_grades_of_static_imu_give_back_their_noise_terms() {
                     &t,
                     &truth[ch],
                     [
-                        Some((g.axis[0], true)),
-                        Some((g.axis[1], false)),
-                        k_lim(g.pooled[2]),
+                        Some((axis_lim[0], true)),
+                        Some((axis_lim[1], false)),
+                        k_lim(pooled_lim[2]),
                     ],
                 );
             }
@@ -205,7 +224,7 @@ fn three_grades_of_static_imu_give_back_their_noise_terms() {
                     "pooled",
                     &t,
                     &truth[3 * k],
-                    g.pooled.map(|l| l.map(|l| (l, true))),
+                    pooled_lim.map(|l| l.map(|l| (l, true))),
                 );
             }
         }
