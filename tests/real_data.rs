@@ -36,8 +36,8 @@ struct Run {
     errors: navfuse::eval::compare::ErrorReport,
     outages: Option<navfuse::eval::outage::OutageReport>,
     course: navfuse::eval::course::CourseReport,
-    /// (σ_yaw, yaw) of every solution out of align, with the bias-corrected vertical rate and time.
-    yaw: Vec<(f64, f64, f64, navfuse::nav::Mode, f64)>,
+    /// Every solution's heading and attitude.
+    yaw: Vec<YawRow>,
 }
 
 fn run(name: &str, outages: Option<&str>) -> Run {
@@ -105,10 +105,9 @@ fn run_config(
             if let Some(o) = scorer.as_mut() {
                 o.push(&e, reps);
             }
-            let (_, _, y) = s.euler();
-            course.push(s.t_s, y, s.mode);
-            let rate = (s.q_nb * s.omega_ib_b).z;
-            yaw.push((s.t_s, y, s.std_euler_rad.z, s.mode, rate));
+            let row = YawRow::of(s);
+            course.push(s.t_s, row.yaw, s.mode);
+            yaw.push(row);
         },
     )
     .unwrap();
@@ -182,7 +181,7 @@ fn walk_finishes_without_nan_or_divergence() {
 }
 
 /// Solutions at their IMU times: (t, yaw, σ_yaw, mode, vertical rate from the corrected gyros).
-fn yaw_history(name: &str) -> Vec<(f64, f64, f64, navfuse::nav::Mode, f64)> {
+fn yaw_history(name: &str) -> Vec<YawRow> {
     let d = flight_dir(name);
     let cfg = Config::load(
         &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("config/flights/{name}.toml")),
@@ -204,9 +203,7 @@ fn yaw_history(name: &str) -> Vec<(f64, f64, f64, navfuse::nav::Mode, f64)> {
         GnssLogReader::new(open(d.join("gnss.csv"))).unwrap(),
         &opts,
         |s, _| {
-            let (_, _, yaw) = s.euler();
-            let rate = (s.q_nb * s.omega_ib_b).z;
-            out.push((s.t_s, yaw, s.std_euler_rad.z, s.mode, rate));
+            out.push(YawRow::of(s));
         },
     )
     .unwrap();
@@ -229,8 +226,8 @@ fn drive_aligns_from_an_unknown_heading_and_agrees_with_the_course() {
     // The first stop of the car is 200 s after the first GNSS epoch: "the first drive" ends there.
     let t_nav = hist
         .iter()
-        .find(|h| h.3 == navfuse::nav::Mode::Nav)
-        .map(|h| h.0)
+        .find(|h| h.mode == navfuse::nav::Mode::Nav)
+        .map(|h| h.t_s)
         .expect("reaches nav");
     println!(
         "mode nav at {:.1} s after the first GNSS epoch",
@@ -257,11 +254,11 @@ fn drive_aligns_from_an_unknown_heading_and_agrees_with_the_course() {
         if v < 5.0 || t < t_nav || wrap(c1 - c0).abs() > 2f64.to_radians() {
             continue;
         }
-        while j + 1 < hist.len() && hist[j + 1].0 <= t {
+        while j + 1 < hist.len() && hist[j + 1].t_s <= t {
             j += 1;
         }
-        diffs.push(wrap(hist[j].1 - c).abs().to_degrees());
-        signed.push(wrap(hist[j].1 - c).to_degrees());
+        diffs.push(wrap(hist[j].yaw - c).abs().to_degrees());
+        signed.push(wrap(hist[j].yaw - c).to_degrees());
     }
     signed.sort_by(f64::total_cmp);
     println!(
@@ -280,25 +277,69 @@ fn drive_aligns_from_an_unknown_heading_and_agrees_with_the_course() {
     assert!(p95 <= 3.0, "p95 {p95}");
 }
 
-/// Epochs with σ_yaw < 2° and an error above 5° against the filter's final heading carried backwards
-/// through the bias-corrected gyro rate (relative heading over minutes from a MEMS gyro whose bias the
-/// filter estimated: good to a degree or two). It catches a heading that was confidently wrong and
-/// corrected later; it cannot catch one wrong from start to end. (confident, confident and wrong,
-/// largest error among the confident.)
-fn confident_wrong(hist: &[(f64, f64, f64, navfuse::nav::Mode, f64)]) -> (usize, usize, f64) {
-    let n = hist.len();
-    let mut reference = vec![0.0; n];
-    reference[n - 1] = hist[n - 1].1;
-    for k in (0..n - 1).rev() {
-        let dt = hist[k + 1].0 - hist[k].0;
-        reference[k] = wrap(reference[k + 1] - hist[k + 1].4 * dt);
+/// One solution's heading, with the attitude and bias-corrected body rate that carry the reference
+/// of [`confident_wrong`] back in time.
+#[derive(Debug, Clone, Copy)]
+struct YawRow {
+    t_s: f64,
+    yaw: f64,
+    std: f64,
+    mode: navfuse::nav::Mode,
+    lat_rad: f64,
+    q_nb: nalgebra::UnitQuaternion<f64>,
+    omega_b: nalgebra::Vector3<f64>,
+}
+
+impl YawRow {
+    fn of(s: &navfuse::nav::Solution) -> YawRow {
+        let (_, _, yaw) = s.euler();
+        YawRow {
+            t_s: s.t_s,
+            yaw,
+            std: s.std_euler_rad.z,
+            mode: s.mode,
+            lat_rad: s.pos.lat_rad,
+            q_nb: s.q_nb,
+            omega_b: s.omega_ib_b,
+        }
     }
+}
+
+/// The filter's final attitude carried back through the bias-corrected gyro increments: the yaw of
+/// every row (see [`confident_wrong`]).
+fn carried_back_yaw(hist: &[YawRow]) -> Vec<f64> {
+    use navfuse::nav::rotation::{euler_from_quat, quat_from_rotvec};
+    let n = hist.len();
+    // The transport rate of walking, driving or a survey flight is 1e−5 … 1e−6 of the Earth's.
+    let lat = hist[n - 1].lat_rad;
+    let w_ie_n = navfuse::nav::earth::OMEGA_IE * nalgebra::Vector3::new(lat.cos(), 0.0, -lat.sin());
+    let mut q = hist[n - 1].q_nb;
+    let mut reference = vec![0.0; n];
+    reference[n - 1] = hist[n - 1].yaw;
+    for k in (0..n - 1).rev() {
+        let dt = hist[k + 1].t_s - hist[k].t_s;
+        q = quat_from_rotvec(&(w_ie_n * dt)) * q * quat_from_rotvec(&(-hist[k + 1].omega_b * dt));
+        reference[k] = euler_from_quat(&q).2;
+    }
+    reference
+}
+
+/// Epochs with σ_yaw < 2° and an error above 5° against the filter's final attitude carried
+/// backwards through the bias-corrected gyro increments, q_k = exp(ω_ie·dt) ⊗ q_k+1 ⊗ exp(−ω_b·dt)
+/// (the relative attitude over two minutes from a MEMS gyro whose bias the filter estimated: good to
+/// a degree or two). The whole attitude, not the heading through the vertical rate alone: a walker
+/// holds the IMU tilted, and in the walk's tight turns the vertical rate differs from the Euler yaw's
+/// rate by a few per cent — over its dozens of full turns, degrees. It catches a heading that was
+/// confidently wrong and corrected later; it cannot catch one wrong from start to end. (confident,
+/// confident and wrong, largest error among the confident.)
+fn confident_wrong(hist: &[YawRow]) -> (usize, usize, f64) {
+    let reference = carried_back_yaw(hist);
     let mut confident = 0;
     let mut wrong = 0;
     let mut worst: f64 = 0.0;
     for (k, h) in hist.iter().enumerate() {
-        let err = wrap(h.1 - reference[k]).abs().to_degrees();
-        if h.2.to_degrees() < 2.0 {
+        let err = wrap(h.yaw - reference[k]).abs().to_degrees();
+        if h.std.to_degrees() < 2.0 {
             confident += 1;
             worst = worst.max(err);
             if err > 5.0 {
@@ -310,6 +351,62 @@ fn confident_wrong(hist: &[(f64, f64, f64, navfuse::nav::Mode, f64)]) -> (usize,
 }
 
 #[test]
+fn the_carried_back_reference_reproduces_a_simulator_s_true_heading() {
+    // The reference of `confident_wrong` checked where the truth is known: the s-turn flight (banked
+    // turns) with the mid-grade MEMS, heading unknown at the start. Measured over every epoch out of
+    // align, seeds 1–3: the carried-back attitude's yaw within 0.27° of the truth (the final heading's
+    // own error and the bias residual included); the heading carried back through the vertical rate
+    // (this file's reference before) off by up to 1.09°.
+    use navfuse::eval::flight::{engine_config_for_sim, run_flight, truth_records};
+    use navfuse::sim::Scenario;
+    use navfuse::sim::scenario::simulate;
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let (mut worst_q, mut worst_rate) = (0.0f64, 0.0f64);
+    for seed in 1..=3 {
+        let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
+        let spec = navfuse::nav::imu_spec::ImuSpec::mems_mid_grade();
+        let mut cfg = engine_config_for_sim(&traj, &spec, &sc.gnss, sc.still_s, 5.0, seed);
+        cfg.init.method = navfuse::nav::engine::InitMethod::Level(
+            navfuse::nav::engine::YawInit::Unknown(Default::default()),
+        );
+        let mut hist = Vec::new();
+        run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| {
+            hist.push(YawRow::of(s))
+        });
+        let reference = carried_back_yaw(&hist);
+        // The vertical-rate version, for comparison.
+        let n = hist.len();
+        let mut by_rate = vec![0.0; n];
+        by_rate[n - 1] = hist[n - 1].yaw;
+        for k in (0..n - 1).rev() {
+            let dt = hist[k + 1].t_s - hist[k].t_s;
+            by_rate[k] = wrap(by_rate[k + 1] - (hist[k + 1].q_nb * hist[k + 1].omega_b).z * dt);
+        }
+        for (k, h) in hist.iter().enumerate() {
+            let Some(yaw_true) = truth
+                .at(h.t_s, 0.05)
+                .and_then(|r| r.euler_deg)
+                .map(|e| e.z.to_radians())
+            else {
+                continue;
+            };
+            if h.mode == navfuse::nav::Mode::Align {
+                continue;
+            }
+            worst_q = worst_q.max(wrap(reference[k] - yaw_true).abs().to_degrees());
+            worst_rate = worst_rate.max(wrap(by_rate[k] - yaw_true).abs().to_degrees());
+        }
+    }
+    println!(
+        "carried-back reference against the truth: attitude {worst_q:.3}°, vertical rate {worst_rate:.3}°"
+    );
+    assert!(worst_q < 0.35, "{worst_q}°");
+    assert!(worst_rate > 2.0 * worst_q, "{worst_rate}° {worst_q}°");
+}
+
+#[test]
 fn walk_never_reports_a_confident_wrong_heading() {
     let hist = yaw_history("rtklibexplorer-walk-0827");
     let (confident, wrong, worst) = confident_wrong(&hist);
@@ -317,7 +414,9 @@ fn walk_never_reports_a_confident_wrong_heading() {
         "walk: {confident} of {} epochs with σ_yaw < 2°; the largest error among them {worst:.2}°",
         hist.len()
     );
+    // Measured: the largest error among the confident epochs 2.21°.
     assert_eq!(wrong, 0, "epochs with σ < 2° and an error > 5°");
+    assert!(worst < 2.6, "largest confident error {worst}°");
 }
 
 /// The configurations a user really has (config/flights/user/): the installer's mounting and lever
@@ -480,14 +579,14 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
 
 #[test]
 fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
-    // Measured: KF-GINS noise 0 epochs (largest confident error 4.1°); the default and the datasheet
-    // (which gets the default's bias terms) 76 epochs — 0.8 s, 6.2° at most, in a 45 °/s turn 3 s after
-    // the hand-over — not yet the goal of 0: their limit sits at the measured value so that it cannot
-    // get worse unnoticed.
-    for (cfg, limit) in [
-        ("config/default.toml", 90),
-        ("config/flights/user/walk-datasheet.toml", 90),
-        ("config/flights/user/walk-kfgins-noise.toml", 0),
+    // Measured (epochs with σ_yaw < 2° and more than 5° off; the largest error among the confident):
+    // the default and the datasheet (which gets the default's bias terms) 0, 3.90°; KF-GINS noise 0,
+    // 3.76°. Against the heading carried back through the vertical rate (this file's reference before,
+    // off by degrees in the walk's tilted tight turns) the default and the datasheet showed 76.
+    for (cfg, worst_lim) in [
+        ("config/default.toml", 4.3),
+        ("config/flights/user/walk-datasheet.toml", 4.3),
+        ("config/flights/user/walk-kfgins-noise.toml", 4.2),
     ] {
         let r = run_with("rtklibexplorer-walk-0827", cfg, None);
         let (confident, wrong, worst) = confident_wrong(&r.yaw);
@@ -497,7 +596,8 @@ fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
             r.errors.horizontal_m.max,
             r.sum.engine.resets
         );
-        assert!(wrong <= limit, "{cfg}: {wrong} epochs confidently wrong");
+        assert_eq!(wrong, 0, "{cfg}: {wrong} epochs confidently wrong");
+        assert!(worst < worst_lim, "{cfg}: largest confident error {worst}°");
         assert_eq!(r.sum.engine.resets, 0, "{cfg}");
         assert!(r.errors.horizontal_m.max < 0.2, "{cfg}");
     }
@@ -666,11 +766,10 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
         r.errors.horizontal_m.max,
         r.sum.engine.resets
     );
-    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off (largest confident error 4.38°),
-    // against 76 with the default config and 54 with the calibrated noise before the refinement pass
-    // wrote the lever arm the filter saw ([−0.005, +0.043] m horizontal, σ 2.9 / 2.8 cm).
+    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off, the largest confident error 3.80°
+    // (against the vertical-rate reference of before: 4.38°, and 76 epochs with the default config).
     assert_eq!(wrong, 0, "{wrong} epochs confidently wrong");
-    assert!(worst < 4.8, "largest confident error {worst}°");
+    assert!(worst < 4.2, "largest confident error {worst}°");
     assert_eq!(r.sum.engine.resets, 0);
     assert!(r.errors.horizontal_m.max < 0.2);
 }

@@ -275,6 +275,46 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
 }
 
 #[test]
+fn the_yaw_bank_floored_at_the_measured_vibration_is_not_confidently_wrong_on_a_shaking_airframe() {
+    use navfuse::eval::study::RunId;
+    // The seeds of the mismatch study's vibration cells whose yaw bank, believing the quiet MEMS's
+    // noise, converged within a second of the first turn to a heading 6–8° off with a σ under 2°
+    // (3 m/s² + 3 °/s seed 10: 160 such epochs; 5 m/s² + 5 °/s seeds 4, 10, 11: 36, 130, 32). With the
+    // bank's prediction noise floored at the white noise measured on the stream, and the σ it
+    // publishes scaled as at the hand-over, none (all 93 runs of the two cells: 0).
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
+    let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let plan = study.plan().unwrap();
+    for (v, seeds) in [("3.0", &[10u64][..]), ("5.0", &[4, 10, 11][..])] {
+        let k = plan
+            .cases
+            .iter()
+            .position(|c| c.group == "vibration" && c.value == v)
+            .unwrap();
+        let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
+        for &seed in seeds {
+            let r = plan.run(
+                RunId {
+                    index: 0,
+                    case: k,
+                    method: 0,
+                    seed,
+                },
+                &traj,
+                0.0,
+            );
+            let s = &r.score;
+            assert!(
+                !s.diverged,
+                "vibration {v} seed {seed}: {}",
+                s.diverged_reason
+            );
+            assert_eq!(s.false_confidence_epochs, 0, "vibration {v} seed {seed}");
+        }
+    }
+}
+
+#[test]
 fn bad_study_files_are_clear_errors() {
     for (text, needle) in [
         (

@@ -261,6 +261,10 @@ pub enum Cmd {
         /// Run only run number K and print its CSV row (for reproducing one run).
         #[arg(long)]
         run: Option<usize>,
+        /// With --run: write that run's trace (every 0.1 s: position error and σ, yaw error and
+        /// σ, mode) to this CSV.
+        #[arg(long, requires = "run")]
+        trace: Option<PathBuf>,
     },
     /// Turn a raw receiver or IMU log into the CSV of FORMATS.md (GNSS: time of validity as GPS
     /// seconds of week), printing what was decoded, skipped and rejected.
@@ -526,6 +530,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             limit,
             no_report,
             run,
+            trace,
         } => study_cmd::study(study_cmd::StudyArgs {
             config,
             out,
@@ -535,6 +540,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             limit,
             no_report,
             run,
+            trace,
         }),
         Cmd::Report { dirs, out } => study_cmd::report(&dirs, out),
         Cmd::Post {

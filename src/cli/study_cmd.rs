@@ -23,6 +23,7 @@ pub struct StudyArgs {
     pub limit: Option<usize>,
     pub no_report: bool,
     pub run: Option<usize>,
+    pub trace: Option<PathBuf>,
 }
 
 /// The shard from `--shard`, else from a batch engine's environment: Slurm job arrays
@@ -81,9 +82,12 @@ pub fn study(a: StudyArgs) -> anyhow::Result<()> {
             .run_id(k)
             .with_context(|| format!("--run {k}: the study has {} runs", plan.n_runs()))?;
         let traj = plan.trajectory(id.case)?;
-        let r = plan.run(id, &traj, 0.0);
+        let r = plan.run(id, &traj, if a.trace.is_some() { 0.1 } else { 0.0 });
         println!("{}", navfuse::eval::study::csv_header());
         println!("{}", plan.csv_row(&r));
+        if let Some(p) = &a.trace {
+            write_trace(p, &r.trace)?;
+        }
         return Ok(());
     }
     let shard = shard_from(a.shard.as_deref())?;
@@ -134,6 +138,38 @@ pub fn study(a: StudyArgs) -> anyhow::Result<()> {
     } else if !a.no_report {
         report(&[out], None)?;
     }
+    Ok(())
+}
+
+/// One run's trace as CSV (`navfuse study --run K --trace FILE`).
+fn write_trace(path: &Path, trace: &[navfuse::eval::score::TracePoint]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.4}")).unwrap_or_default();
+    writeln!(
+        w,
+        "t_s,err_n_m,err_e_m,err_d_m,std_n_m,std_e_m,std_d_m,yaw_err_deg,yaw_std_deg,mode"
+    )?;
+    for p in trace {
+        writeln!(
+            w,
+            "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{:?}",
+            p.t_s,
+            p.err_ned_m[0],
+            p.err_ned_m[1],
+            p.err_ned_m[2],
+            p.std_ned_m[0],
+            p.std_ned_m[1],
+            p.std_ned_m[2],
+            opt(p.yaw_err_deg),
+            opt(p.yaw_std_deg),
+            p.mode
+        )?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 

@@ -216,6 +216,13 @@ impl Aligner {
         }
     }
 
+    /// The white noise measured on the IMU stream (see [`GsfBank::set_noise_floor`]).
+    pub fn set_noise_floor(&mut self, q_accel_h: f64, q_gyro: f64) {
+        if let State::Gsf { bank, .. } = &mut self.state {
+            bank.set_noise_floor(q_accel_h, q_gyro);
+        }
+    }
+
     pub fn predict(&mut self, raw: &ImuIncrement) {
         self.t_s = raw.t_s;
         match &mut self.state {
@@ -396,10 +403,14 @@ impl Aligner {
                     q_nb: q,
                     std_pos_ned_m: std_p + std_v * dt.abs(),
                     std_v_n_mps: std_v,
+                    // The σ the main filter will start with: the composite σ knows nothing of
+                    // the simple AHRS' tilt errors or of the hypotheses' own model errors, which
+                    // is why the hand-over scales it; publishing the same keeps the σ continuous
+                    // across the hand-over (it jumped by 1.5× there) and honest before it.
                     std_euler_rad: Vector3::new(
                         self.cfg.tilt_sigma_rad,
                         self.cfg.tilt_sigma_rad,
-                        y.var_rad2.sqrt(),
+                        self.cfg.handover_sigma_scale * y.var_rad2.sqrt(),
                     ),
                     sensor: SensorErrors {
                         bg_b: bg,
@@ -510,6 +521,11 @@ pub struct Monitor {
 
 impl Monitor {
     /// Propagates the bank, with the main filter's current gyro bias.
+    /// The white noise measured on the IMU stream (see [`GsfBank::set_noise_floor`]).
+    pub fn set_noise_floor(&mut self, q_accel_h: f64, q_gyro: f64) {
+        self.bank.set_noise_floor(q_accel_h, q_gyro);
+    }
+
     pub fn predict(&mut self, raw: &ImuIncrement, main_gyro_bias_b: &Vector3<f64>) {
         self.bank.set_gyro_bias(main_gyro_bias_b);
         self.bank.predict(raw);

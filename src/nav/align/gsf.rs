@@ -25,6 +25,12 @@
 //! against 0.9° in smooth flight) then widens the composite σ instead of letting it shrink on
 //! information that is not there.
 //!
+//! Sensor noise: the configured prediction noise fits a quiet MEMS. The engine floors it at the white
+//! noise its vibration meter measures on the IMU stream (the horizontal accelerometer axes, the yaw
+//! gyro: [`GsfBank::set_noise_floor`]); believing the quiet figure on a shaking airframe, the bank
+//! weighed its hypotheses on velocity changes that were noise and converged, within a second of the
+//! first turn, to a heading 6–8° off with a σ under 2° (the mismatch study's vibration cells).
+//!
 //! GNSS gaps: without GNSS the acceleration the accelerometer sees is unknown (the hypotheses' own
 //! velocities drift), so the AHRS run on the gyros alone, and the first velocity after the gap re-seeds
 //! the hypotheses' velocities while keeping their yaws and weights: a gap is no evidence against any.
@@ -142,6 +148,9 @@ pub struct GsfBank {
     /// The heading change integrated from the gyros alone (no corrections) [rad]: the composite
     /// yaw minus this is what a converged bank holds constant while the vehicle turns.
     psi_free: f64,
+    /// The white noise measured on the IMU stream, densities² [m²/s³ horizontal, rad²/s]: a floor
+    /// under the configured prediction noise (see [`GsfBank::set_noise_floor`]).
+    noise_floor: (f64, f64),
 }
 
 impl GsfBank {
@@ -196,7 +205,18 @@ impl GsfBank {
             t_imu: f64::NEG_INFINITY,
             tilt_floor_ms: 0.0,
             psi_free: 0.0,
+            noise_floor: (0.0, 0.0),
         }
+    }
+
+    /// Floors the prediction noise at the white noise measured on the IMU stream (the engine's
+    /// vibration meter, src/nav/adapt.rs): the horizontal specific force's density² [m²/s³] and the
+    /// gyro's [rad²/s]. The configured noise fits a quiet MEMS; on a shaking airframe, or a sensor
+    /// noisier than that, a bank that believes the quiet figure weighs its hypotheses on velocity
+    /// changes that are noise, and one converges to a wrong yaw with a σ of a few degrees.
+    pub fn set_noise_floor(&mut self, q_accel_mps2_2_per_s: f64, q_gyro_rad2_per_s: f64) {
+        let ok = |q: f64| if q.is_finite() { q.max(0.0) } else { 0.0 };
+        self.noise_floor = (ok(q_accel_mps2_2_per_s), ok(q_gyro_rad2_per_s));
     }
 
     pub fn config(&self) -> &GsfConfig {
@@ -262,8 +282,8 @@ impl GsfBank {
         }
         // Noise per unit time, not per step: the same bank at 100, 200 or 1000 Hz. The densities are the
         // configured σ over the reference step (the 100 Hz the defaults were measured at).
-        let q_var = cfg.accel_noise_mps2.powi(2) * dt * NOISE_REF_DT_S;
-        let yaw_var = cfg.gyro_noise_radps.powi(2) * dt * NOISE_REF_DT_S;
+        let q_var = (cfg.accel_noise_mps2.powi(2) * NOISE_REF_DT_S).max(self.noise_floor.0) * dt;
+        let yaw_var = (cfg.gyro_noise_radps.powi(2) * NOISE_REF_DT_S).max(self.noise_floor.1) * dt;
         for m in &mut self.models {
             let omega = inc.omega_b() - m.gyro_bias;
             let c_bn = m.c_nb.transpose();

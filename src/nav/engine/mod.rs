@@ -616,7 +616,12 @@ impl Engine {
                     *q_nb = quat_from_euler(r0 + k * wrap_pi(roll - r0), p0 + k * (pitch - p0), y0);
                 }
             }
-            Phase::Aligning(a) => a.predict(inc),
+            Phase::Aligning(a) => {
+                if let Some((qa, qg)) = bank_noise_floor(&self.vib) {
+                    a.set_noise_floor(qa, qg);
+                }
+                a.predict(inc)
+            }
             Phase::Running(f) => {
                 if self.model_dirty {
                     f.set_model(effective_model(&self.base_model, &self.vib));
@@ -624,6 +629,9 @@ impl Engine {
                 }
                 f.predict(inc);
                 if let Some(m) = self.monitor.as_mut() {
+                    if let Some((qa, qg)) = bank_noise_floor(&self.vib) {
+                        m.set_noise_floor(qa, qg);
+                    }
                     m.predict(inc, &f.sensor().bg_b);
                 }
             }
@@ -858,6 +866,16 @@ fn base_model(cfg: &EngineConfig, time_offset_on: bool) -> ProcessModel {
         0.0
     };
     m
+}
+
+/// The yaw bank's noise floor from the measured vibration: the horizontal accelerometer axes'
+/// density² (body x, y) and the yaw gyro's (body z), the axes nearest the horizontal and the
+/// vertical in level flight. Not the largest gyro axis: on the car drive the road's real pitching
+/// makes body y's second differences 50–150 times the bank's configured yaw noise, and a bank that
+/// took that as yaw noise handed over a minute later (the first outage inside alignment: 110 m).
+fn bank_noise_floor(vib: &VibrationMeter) -> Option<(f64, f64)> {
+    vib.floor()
+        .map(|v| (v.q_accel[0].max(v.q_accel[1]), v.q_gyro[2]))
 }
 
 /// The spec's process model floored by the measured vibration.
