@@ -580,13 +580,14 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
 #[test]
 fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
     // Measured (epochs with σ_yaw < 2° and more than 5° off; the largest error among the confident):
-    // the default and the datasheet (which gets the default's bias terms) 0, 3.90°; KF-GINS noise 0,
-    // 3.76°. Against the heading carried back through the vertical rate (this file's reference before,
+    // the default and the datasheet (which gets the default's bias terms) 0, 2.78°; KF-GINS noise 0,
+    // 2.22° (before the position's R took the RTK-float stretch's correlated errors instead of
+    // fading: 3.90° and 3.76°, and 5 398 instead of 12 126 confident epochs). Against the heading carried back through the vertical rate (this file's reference before,
     // off by degrees in the walk's tilted tight turns) the default and the datasheet showed 76.
     for (cfg, worst_lim) in [
-        ("config/default.toml", 4.3),
-        ("config/flights/user/walk-datasheet.toml", 4.3),
-        ("config/flights/user/walk-kfgins-noise.toml", 4.2),
+        ("config/default.toml", 3.2),
+        ("config/flights/user/walk-datasheet.toml", 3.2),
+        ("config/flights/user/walk-kfgins-noise.toml", 2.6),
     ] {
         let r = run_with("rtklibexplorer-walk-0827", cfg, None);
         let (confident, wrong, worst) = confident_wrong(&r.yaw);
@@ -766,10 +767,11 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
         r.errors.horizontal_m.max,
         r.sum.engine.resets
     );
-    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off, the largest confident error 3.80°
-    // (against the vertical-rate reference of before: 4.38°, and 76 epochs with the default config).
+    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off, the largest confident error 3.16°
+    // (3.80° before the position's R took the float stretch's correlated errors; against the
+    // vertical-rate reference of before: 4.38°, and 76 epochs with the default config).
     assert_eq!(wrong, 0, "{wrong} epochs confidently wrong");
-    assert!(worst < 4.2, "largest confident error {worst}°");
+    assert!(worst < 3.6, "largest confident error {worst}°");
     assert_eq!(r.sum.engine.resets, 0);
     assert!(r.errors.horizontal_m.max < 0.2);
 }
@@ -892,15 +894,18 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
     assert!((r0.lat_rad.to_degrees() - 40.1).abs() < 0.1, "{r0:?}");
     assert!((r0.lon_rad.to_degrees() + 105.15).abs() < 0.1, "{r0:?}");
     // Installer-only config, scored at the antenna the reference describes. Measured: smoothed
-    // 0.418 / 0.742 m (forward 7.586 / 20.436 m), 94.8 % within 3σ (at the IMU: 21.8 %, the 5 cm
-    // lever arm against the 1 cm RTK σ). Before the latency was applied early and in step with the
+    // 0.451 / 0.901 m (forward 7.573 / 20.402 m), 96.6 % within 3σ (0.419 / 0.741 m before the
+    // position's R was scaled, up to 1.11×, where its innovations were correlated and the velocity's
+    // not: the forward solution the same to its printed digits, the covariance not; earlier 0.418 /
+    // 0.742 m, forward 7.586 / 20.436 m, 94.8 % within 3σ), at the IMU 24.5 % (the 5 cm lever arm
+    // against the 1 cm RTK σ). Before the latency was applied early and in step with the
     // state: smoothed 0.656 / 2.571 m.
     let dir2 = tempfile::tempdir().unwrap();
     let inst = "config/flights/user/drive-installer.toml";
     let (f, w3) = post_drive(inst, dir2.path(), &["--reference-point", "antenna"]);
     let (_, w3_imu) = post_drive(inst, dir2.path(), &[]);
     println!("installer: {f:?}, {w3} % within 3σ at the antenna, {w3_imu} % at the IMU");
-    assert!(f[0] < 0.50 && f[1] < 0.90, "{f:?}");
+    assert!(f[0] < 0.50 && f[1] < 0.95, "{f:?}");
     assert!(w3 > 93.5, "{w3} % within 3σ");
     assert!(w3_imu < 30.0, "{w3_imu} % within 3σ at the IMU");
 }

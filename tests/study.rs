@@ -315,6 +315,46 @@ fn the_yaw_bank_floored_at_the_measured_vibration_is_not_confidently_wrong_on_a_
 }
 
 #[test]
+fn a_slowly_wandering_gnss_position_error_scales_the_position_noise_instead_of_fading_the_heading()
+{
+    use navfuse::eval::study::RunId;
+    // The mismatch study's correlated GNSS error (Gauss–Markov σ 1 m, τ 60 s on the position, not in
+    // its σ): position innovations large and correlated, which the adapter took for an overconfident
+    // filter and answered with fading — spreading the receiver's error over the heading. Seeds 2, 3,
+    // 4, 10, 12, 18 and 25 lost the heading (yaw RMS 47–97°), 29 was confidently wrong. Now, while
+    // the velocity's innovations agree, the position's R is scaled instead: measured, all 31 seeds
+    // converged within 10.1 s, steady yaw RMS ≤ 0.114° (these seeds ≤ 0.070°). The position NEES
+    // stays far too large (median 452): no R scale makes a filter that averages fixes as independent
+    // honest about a correlated error — that needs the error as a state.
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
+    let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let plan = study.plan().unwrap();
+    let k = plan
+        .cases
+        .iter()
+        .position(|c| c.group == "gnss-correlated-error")
+        .unwrap();
+    let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
+    for seed in [2u64, 3, 4, 10, 12, 18, 25, 29] {
+        let r = plan.run(
+            RunId {
+                index: 0,
+                case: k,
+                method: 0,
+                seed,
+            },
+            &traj,
+            0.0,
+        );
+        let s = &r.score;
+        assert!(!s.diverged, "seed {seed}: {}", s.diverged_reason);
+        assert_eq!(s.false_confidence_epochs, 0, "seed {seed}");
+        let yaw = s.steady.yaw_deg.map(|e| e.rms).unwrap_or(f64::INFINITY);
+        assert!(yaw < 0.09, "seed {seed}: steady yaw RMS {yaw}°");
+    }
+}
+
+#[test]
 fn bad_study_files_are_clear_errors() {
     for (text, needle) in [
         (

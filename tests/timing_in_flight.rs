@@ -90,8 +90,10 @@ fn flight(seed: u64, latency_s: f64, rtk: bool, auto_state: bool) -> Outcome {
 #[test]
 fn a_latency_found_on_banked_turns_is_unbiased() {
     // Measured (seeds 1–3, fixes 0.1 s late; the time-offset state switching itself on, the
-    // default): latency −0.1040 / −0.1008 / −0.1019 s; position fixes refused 6 / 3 / 4, divergences
-    // 2 / 0 / 0; largest yaw error after 100 s 0.77 / 2.06 / 0.98°. Without the state (the previous
+    // default): latency −0.1040 / −0.1008 / −0.1019 s; position fixes refused 4 / 3 / 6, divergences
+    // 1 / 0 / 1; largest yaw error after 100 s 1.22 / 2.06 / 0.85° (before correlated position
+    // innovations with an agreeing velocity scaled the position's R instead of fading: refused
+    // 6 / 3 / 4, divergences 2 / 0 / 0, 0.77 / 2.06 / 0.98°). Without the state (the previous
     // stop): −0.1049 / −0.1030 / −0.1047 s, refused 4 / 7 / 14, divergences 2 / 2 / 9, and the first
     // turn, flown before anything was known of the latency, threw the heading off by up to 53° on the
     // leg after it (seeds 2, 3). Before the gyro was projected on the filter's "down" (the
@@ -99,7 +101,7 @@ fn a_latency_found_on_banked_turns_is_unbiased() {
     // refused, 14 divergences, the heading lost (180° off).
     // Per seed: (refused position fixes, divergences, largest yaw error [deg]) allowed, a little above
     // the measured.
-    let limits = [(8, 3, 1.0), (5, 2, 2.4), (6, 2, 1.3)];
+    let limits = [(6, 2, 1.45), (5, 2, 2.4), (8, 2, 1.1)];
     for (seed, (max_refused, max_div, max_yaw)) in (1..=3).zip(limits) {
         let o = flight(seed, 0.1, true, true);
         println!(

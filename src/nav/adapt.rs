@@ -36,6 +36,12 @@
 //!   P it does not compound: once H·P·Hᵀ explains the innovations it is 1 again.
 //! - ρ < 0.3, the receiver is optimistic: the measurement-noise scale of that kind moves toward the
 //!   ratio; when the ratio is below 1 it relaxes back toward 1 (never below).
+//! - Position innovations with ρ ≥ 0.3 while the velocity's agree with their covariance (and not
+//!   within a window of position updates after a gap): the receiver's position wanders (multipath,
+//!   an RTK float solution, a Gauss–Markov error its σ leaves out) — a filter too sure of its own
+//!   state shows it in the velocity first. The position's R is scaled as for ρ < 0.3; fading would
+//!   spread the receiver's error over the whole state (in the mismatch study's correlated-error cell
+//!   8 of 31 runs lost the heading that way).
 //!
 //! A rejected update enters with its NIS (and innovation) capped at the gate, so one outlier moves the
 //! statistics by at most one gate's worth.
@@ -183,6 +189,10 @@ impl VibrationMeter {
 /// taken to be wrong.
 const RHO_FILTER: f64 = 0.3;
 
+/// A gap in the position updates longer than this [s] (an outage; a 1 Hz receiver that misses one
+/// epoch is not one) starts their run again (see `Adapter::velocity_agrees`).
+pub const POSITION_GAP_S: f64 = 2.5;
+
 /// Adaptive-noise and divergence settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdaptConfig {
@@ -273,6 +283,9 @@ pub struct Adapter {
     vel: NisTrack,
     streak_pos: Streak,
     streak_vel: Streak,
+    /// Position updates since the last gap in them, and the time of the last one.
+    pos_run: u32,
+    last_pos_t: Option<f64>,
     pub outliers: u64,
     pub divergences: u64,
 }
@@ -293,6 +306,8 @@ impl Adapter {
             vel: NisTrack::default(),
             streak_pos: Streak::default(),
             streak_vel: Streak::default(),
+            pos_run: 0,
+            last_pos_t: None,
             outliers: 0,
             divergences: 0,
         }
@@ -300,6 +315,18 @@ impl Adapter {
 
     pub fn scales(&self) -> NoiseScales {
         self.scales
+    }
+
+    /// The time of a coming update of `kind` (before [`Adapter::fading`]): a gap of more than
+    /// [`POSITION_GAP_S`] in the position updates starts their run again.
+    pub fn on_time(&mut self, kind: GnssKind, t_s: f64) {
+        if kind != GnssKind::Position || !t_s.is_finite() {
+            return;
+        }
+        if self.last_pos_t.is_some_and(|t| t_s - t > POSITION_GAP_S) {
+            self.pos_run = 0;
+        }
+        self.last_pos_t = Some(t_s);
     }
 
     /// Feeds one update's statistics: NIS, its degrees of freedom, the gate threshold, the innovation
@@ -322,6 +349,7 @@ impl Adapter {
         }
         let w = 1.0 / self.cfg.window.max(1) as f64;
         let per_dof = nis.min(gate) / dof as f64;
+        let receiver_position = kind == GnssKind::Position && self.velocity_agrees();
         let (track, r_scale) = match kind {
             GnssKind::Position => (&mut self.pos, &mut self.scales.gnss_position),
             GnssKind::Velocity => (&mut self.vel, &mut self.scales.gnss_velocity),
@@ -345,6 +373,9 @@ impl Adapter {
         }
         track.last = Some(clipped);
         track.n = track.n.saturating_add(1);
+        if kind == GnssKind::Position {
+            self.pos_run = self.pos_run.saturating_add(1);
+        }
         if track.n < self.cfg.window as u32 / 2 {
             return;
         }
@@ -353,8 +384,9 @@ impl Adapter {
         let move_toward = |s: &mut f64, target: f64, gain: f64| {
             *s = (*s + gain * (target - *s)).clamp(1.0, max);
         };
-        if ratio > 1.5 && track.rho < RHO_FILTER {
-            // Large, independent innovations: the receiver's σ are optimistic.
+        if ratio > 1.5 && (track.rho < RHO_FILTER || receiver_position) {
+            // Large, independent innovations: the receiver's σ are optimistic. So are large,
+            // correlated position innovations while the velocity agrees (see `velocity_agrees`).
             move_toward(r_scale, *r_scale * ratio, self.cfg.rise_gain);
         } else if ratio < 1.0 {
             move_toward(r_scale, 1.0, self.cfg.relax_gain);
@@ -365,6 +397,7 @@ impl Adapter {
     /// tr(H·P·Hᵀ) and tr(R): above 1 only while the innovations are persistently too large and
     /// correlated (the filter, not the receiver, is wrong).
     pub fn fading(&mut self, kind: GnssKind, tr_hph: f64, tr_r: f64) -> f64 {
+        let receiver_position = kind == GnssKind::Position && self.velocity_agrees();
         let track = match kind {
             GnssKind::Position => &self.pos,
             GnssKind::Velocity => &self.vel,
@@ -373,6 +406,7 @@ impl Adapter {
             || track.n < self.cfg.window as u32 / 2
             || track.mean <= 1.5
             || track.rho < RHO_FILTER
+            || receiver_position
             || tr_hph.is_nan()
             || tr_hph <= 0.0
         {
@@ -382,6 +416,23 @@ impl Adapter {
         };
         self.scales.fading = lambda;
         lambda
+    }
+
+    /// Whether the GNSS velocity's innovations are explained by their covariance (their windowed
+    /// NIS/dof at most 1.5, over at least half a window). A filter too sure of its attitude, biases
+    /// or velocity shows it in the velocity first — a heading error turns every acceleration into a
+    /// velocity error — so large, correlated position innovations while the velocity agrees are the
+    /// receiver's: a slowly wandering position error (multipath, an RTK float solution, a
+    /// Gauss–Markov error its σ leaves out) that a fading factor would spread over the whole state,
+    /// heading included. They scale the position's R instead.
+    ///
+    /// Not within a window of position updates after a gap in them (a GNSS outage): there the
+    /// position error is the filter's own drift, which the velocity no longer shows once it has
+    /// re-converged.
+    fn velocity_agrees(&self) -> bool {
+        self.pos_run >= self.cfg.window as u32
+            && self.vel.n >= self.cfg.window as u32 / 2
+            && self.vel.mean <= 1.5
     }
 
     /// An accepted fix ends a rejection streak (an outlier if the streak was short).
@@ -514,6 +565,42 @@ mod tests {
         }
         assert!(b.scales().gnss_velocity > 2.0);
         assert_eq!(b.fading(GnssKind::Velocity, 1.0, 1.0), 1.0);
+    }
+
+    #[test]
+    fn correlated_position_innovations_with_an_agreeing_velocity_are_the_receiver_s() {
+        // Position innovations large and correlated (a slowly wandering receiver error) while the
+        // velocity's NIS is 1 per degree of freedom: R is scaled, the covariance is not faded.
+        let wander = Vector3::new(1.2, -0.8, 0.3);
+        let feed = |a: &mut Adapter, t0: f64, n: usize| {
+            for k in 0..n {
+                let t = t0 + 0.1 * k as f64;
+                let s = if k % 2 == 0 { 1.0 } else { -1.0 };
+                let v = Vector3::new(s, -s, s);
+                a.on_update(GnssKind::Velocity, 3.0, 3, 21.1, &(v * 0.05), &v);
+                a.on_time(GnssKind::Position, t);
+                a.on_update(GnssKind::Position, 12.0, 3, 21.1, &wander, &(wander / 0.6));
+            }
+        };
+        let mut a = Adapter::new(AdaptConfig::default());
+        feed(&mut a, 0.0, 100);
+        assert_eq!(a.fading(GnssKind::Position, 0.3, 0.25), 1.0);
+        assert!(a.scales().gnss_position > 3.0, "{:?}", a.scales());
+        // The same right after an outage is the filter's drift: faded as before.
+        let mut b = Adapter::new(AdaptConfig::default());
+        feed(&mut b, 0.0, 100);
+        b.on_time(GnssKind::Position, 30.0);
+        assert!(b.fading(GnssKind::Position, 0.3, 0.25) > 2.0);
+        // And so is it when the velocity disagrees too.
+        let mut c = Adapter::new(AdaptConfig::default());
+        for k in 0..100 {
+            let v = Vector3::new(0.3, 0.2, 0.0);
+            c.on_update(GnssKind::Velocity, 20.0, 3, 21.1, &v, &(v / 0.07));
+            c.on_time(GnssKind::Position, 0.1 * k as f64);
+            c.on_update(GnssKind::Position, 12.0, 3, 21.1, &wander, &(wander / 0.6));
+        }
+        assert!(c.fading(GnssKind::Position, 0.3, 0.25) > 2.0);
+        assert_eq!(c.scales().gnss_position, 1.0);
     }
 
     #[test]

@@ -440,6 +440,7 @@ fn adaptive_update(
 ) -> UpdateReport {
     let (lever, tr_r) = lever_r;
     let velocity = kind == GnssKind::Velocity;
+    adapter.on_time(kind, t_s);
     let lambda = adapter.fading(kind, filter.gnss_hph_trace(lever, velocity), tr_r);
     if lambda > 1.0 {
         filter.inflate_covariance(lambda);
