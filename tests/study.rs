@@ -199,13 +199,44 @@ fn the_seed_grid_preset_covers_the_seed_design() {
     assert_eq!(s.plan().unwrap().cases.len(), 2 * 4 * 3 * 3);
 }
 
-#[test]
-fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells_stay_clean() {
-    use navfuse::eval::study::RunId;
-    use navfuse::sim::errors::ImuErrorModel;
+/// The mismatch preset's plan.
+fn mismatch_plan() -> navfuse::eval::study::Plan {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
     let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let plan = study.plan().unwrap();
+    study.plan().unwrap()
+}
+
+/// The scores of seeds `seeds` of the mismatch plan's cell `(group, value)`.
+fn cell_scores(
+    plan: &navfuse::eval::study::Plan,
+    group: &str,
+    value: &str,
+    seeds: &[u64],
+) -> Vec<(u64, navfuse::eval::score::RunScore)> {
+    let k = plan
+        .cases
+        .iter()
+        .position(|c| c.group == group && c.value == value)
+        .unwrap_or_else(|| panic!("{group} {value}"));
+    let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
+    seeds
+        .iter()
+        .map(|&seed| {
+            let id = navfuse::eval::study::RunId {
+                index: 0,
+                case: k,
+                method: 0,
+                seed,
+            };
+            (seed, plan.run(id, &traj, 0.0).score)
+        })
+        .collect()
+}
+
+#[test]
+fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells_stay_clean() {
+    use navfuse::sim::errors::ImuErrorModel;
+    let plan = mismatch_plan();
     assert_eq!(plan.cases.len(), 41);
     assert_eq!(plan.n_runs(), 41 * 31);
     let case = |g: &str, v: &str| {
@@ -249,20 +280,7 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
         ("lever-arm-1.5m", ""),
         ("no-imu-spec", ""),
     ] {
-        let k = case(g, v);
-        let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
-        for seed in 1..=4 {
-            let r = plan.run(
-                RunId {
-                    index: 0,
-                    case: k,
-                    method: 0,
-                    seed,
-                },
-                &traj,
-                0.0,
-            );
-            let s = &r.score;
+        for (seed, s) in cell_scores(&plan, g, v, &[1, 2, 3, 4]) {
             assert!(!s.diverged, "{g} {v} seed {seed}: {}", s.diverged_reason);
             assert_eq!(s.false_confidence_epochs, 0, "{g} {v} seed {seed}");
             assert!(
@@ -276,34 +294,14 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
 
 #[test]
 fn the_yaw_bank_floored_at_the_measured_vibration_is_not_confidently_wrong_on_a_shaking_airframe() {
-    use navfuse::eval::study::RunId;
     // The seeds of the mismatch study's vibration cells whose yaw bank, believing the quiet MEMS's
     // noise, converged within a second of the first turn to a heading 6–8° off with a σ under 2°
     // (3 m/s² + 3 °/s seed 10: 160 such epochs; 5 m/s² + 5 °/s seeds 4, 10, 11: 36, 130, 32). With the
     // bank's prediction noise floored at the white noise measured on the stream, and the σ it
     // publishes scaled as at the hand-over, none (all 93 runs of the two cells: 0).
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
-    let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let plan = study.plan().unwrap();
+    let plan = mismatch_plan();
     for (v, seeds) in [("3.0", &[10u64][..]), ("5.0", &[4, 10, 11][..])] {
-        let k = plan
-            .cases
-            .iter()
-            .position(|c| c.group == "vibration" && c.value == v)
-            .unwrap();
-        let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
-        for &seed in seeds {
-            let r = plan.run(
-                RunId {
-                    index: 0,
-                    case: k,
-                    method: 0,
-                    seed,
-                },
-                &traj,
-                0.0,
-            );
-            let s = &r.score;
+        for (seed, s) in cell_scores(&plan, "vibration", v, seeds) {
             assert!(
                 !s.diverged,
                 "vibration {v} seed {seed}: {}",
@@ -317,7 +315,6 @@ fn the_yaw_bank_floored_at_the_measured_vibration_is_not_confidently_wrong_on_a_
 #[test]
 fn a_slowly_wandering_gnss_position_error_scales_the_position_noise_instead_of_fading_the_heading()
 {
-    use navfuse::eval::study::RunId;
     // The mismatch study's correlated GNSS error (Gauss–Markov σ 1 m, τ 60 s on the position, not in
     // its σ): position innovations large and correlated, which the adapter took for an overconfident
     // filter and answered with fading — spreading the receiver's error over the heading. Seeds 2, 3,
@@ -326,27 +323,13 @@ fn a_slowly_wandering_gnss_position_error_scales_the_position_noise_instead_of_f
     // converged within 10.1 s, steady yaw RMS ≤ 0.114° (these seeds ≤ 0.070°). The position NEES
     // stays far too large (median 452): no R scale makes a filter that averages fixes as independent
     // honest about a correlated error — that needs the error as a state.
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/studies/mismatch.toml");
-    let study = Study::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let plan = study.plan().unwrap();
-    let k = plan
-        .cases
-        .iter()
-        .position(|c| c.group == "gnss-correlated-error")
-        .unwrap();
-    let traj = plan.cases[k].setup.scenario.trajectory().unwrap();
-    for seed in [2u64, 3, 4, 10, 12, 18, 25, 29] {
-        let r = plan.run(
-            RunId {
-                index: 0,
-                case: k,
-                method: 0,
-                seed,
-            },
-            &traj,
-            0.0,
-        );
-        let s = &r.score;
+    let plan = mismatch_plan();
+    for (seed, s) in cell_scores(
+        &plan,
+        "gnss-correlated-error",
+        "",
+        &[2, 3, 4, 10, 12, 18, 25, 29],
+    ) {
         assert!(!s.diverged, "seed {seed}: {}", s.diverged_reason);
         assert_eq!(s.false_confidence_epochs, 0, "seed {seed}");
         let yaw = s.steady.yaw_deg.map(|e| e.rms).unwrap_or(f64::INFINITY);
