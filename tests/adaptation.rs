@@ -175,11 +175,12 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
     println!(
         "1 Hz: nav at {t_nav:.1} s, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°"
     );
-    // (measured: 152 s, after the second turn; 10 Hz hands over after the first)
-    assert!(t_nav < 160.0, "{t_nav}");
+    // (measured: 86 s, 11.4 s into the first turn — 152 s, after the second turn, while the bank's
+    // accelerometer low-pass was faster than the 1 Hz GNSS acceleration it is compared with)
+    assert!(t_nav < 95.0, "{t_nav}");
     assert_eq!(wrong, 0);
-    // (measured 0.12°)
-    assert!(end < 0.4, "{end}");
+    // (measured 0.04°; 0.12° before)
+    assert!(end < 0.1, "{end}");
 }
 
 #[test]

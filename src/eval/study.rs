@@ -21,6 +21,7 @@
 //! | `gnss.std_pos_m` (horizontal; vertical 3×), `gnss.std_vel_mps`, `gnss.rate_hz`, `gnss.latency_s`, `gnss.lever_arm_x_m` / `_y_m` / `_z_m` | the simulated receiver (the filter is told the σ and the lever arm, not the latency) |
 //! | `filter.time_offset_state`, `filter.lever_arm_state` | 1 gives the filter its GNSS time-offset / lever-arm states from the start (0: off, the default) |
 //! | `filter.time_offset_state_auto` | 0: the time-offset state does not switch itself on above 5 m/s (1, the default) |
+//! | `filter.time_offset_sigma_s` | the time-offset state's initial σ [s] (0.1, the default) |
 //! | `init.heading_error_deg` | initial heading error of the aligner's first guess [deg], or `"uniform"` (±180°, drawn from the seed: the default) |
 //!
 //! `filter_model = "central"` (the seed's design) keeps the filter's IMU model at the group's central
@@ -414,6 +415,7 @@ fn apply(d: &mut Draft, name: &str, v: &ParamValue) -> Result<(), StudyError> {
                 (v.num(name)? != 0.0).then_some(crate::nav::engine::TIME_OFFSET_FROM_SPEED_MPS)
         }
         "filter.lever_arm_state" => d.calib.lever_arm = v.num(name)? != 0.0,
+        "filter.time_offset_sigma_s" => d.calib.time_offset_sigma_s = v.num(name)?,
         "init.heading_error_deg" => {
             d.heading_error_deg = match v {
                 ParamValue::Text(t) if t == "uniform" => None,

@@ -11,7 +11,10 @@
 //! x, which a helicopter does not have. Here the acceleration the accelerometer must be corrected for
 //! comes from GNSS: each hypothesis rotates the GNSS-derived acceleration into its own body frame and
 //! low-passes it there, exactly as the accelerometer is low-passed (in a steady turn both are constant
-//! in the body frame, so neither lags the other). That compensates turns and speed changes alike, also in
+//! in the body frame, so neither lags the other). The accelerometer's low-pass is never shorter than the
+//! GNSS interval: a velocity difference held until the next epoch is on average one interval old, and
+//! at 1 Hz a 0.5 s low-pass made every acceleration onset a tilt error (hand-over after the second
+//! turn of the s-turns flight instead of the first). That compensates turns and speed changes alike, also in
 //! wind (where ω × v_ground would be wrong by ω × v_wind); until GNSS has given an acceleration it falls
 //! back to the centripetal term ω × v of its own velocity.
 //!
@@ -145,6 +148,8 @@ pub struct GsfBank {
     t_imu: f64,
     /// The tilt mean square that GNSS-acceleration noise alone explains [rad²].
     tilt_floor_ms: f64,
+    /// The last GNSS velocity interval [s] (sets the accelerometer's low-pass, see `predict`).
+    gnss_dt_s: f64,
     /// The heading change integrated from the gyros alone (no corrections) [rad]: the composite
     /// yaw minus this is what a converged bank holds constant while the vehicle turns.
     psi_free: f64,
@@ -204,6 +209,7 @@ impl GsfBank {
             updates: 0,
             t_imu: f64::NEG_INFINITY,
             tilt_floor_ms: 0.0,
+            gnss_dt_s: 0.0,
             psi_free: 0.0,
             noise_floor: (0.0, 0.0),
         }
@@ -266,8 +272,13 @@ impl GsfBank {
         self.t_imu = inc.t_s;
         // Within a GNSS gap the motion acceleration is unknown: gyros only.
         let in_gap = self.last_vel.is_some_and(|(t, _)| inc.t_s - t > cfg.gap_s);
-        // The accelerometer is low-passed at ten times the tilt loop's bandwidth, against vibration.
-        let k_lp = (10.0 * dt * cfg.tilt_gain).min(1.0);
+        // The accelerometer is low-passed at ten times the tilt loop's bandwidth, against vibration,
+        // and never faster than the GNSS acceleration it is compared with can follow: that one is a
+        // velocity difference over the last interval held until the next, on average one interval
+        // old — at 1 Hz twice the 0.5 s of the low-pass, and the mismatch in every acceleration onset
+        // read as tilt error whose noise drowned the heading information of a whole turn.
+        let tau_lp = (1.0 / (10.0 * cfg.tilt_gain)).max(self.gnss_dt_s);
+        let k_lp = (dt / tau_lp).min(1.0);
         self.f_lp += (inc.f_b() - self.f_lp) * k_lp;
         let g = 9.80665;
         let earth_d = Vector3::new(0.0, 0.0, -OMEGA_IE * self.sin_lat);
@@ -357,6 +368,9 @@ impl GsfBank {
         if let Some((t0, v0)) = self.last_vel {
             let dt = t_s - t0;
             let k = (10.0 * dt * self.cfg.tilt_gain).min(1.0);
+            if dt > 1e-3 && dt <= self.cfg.gap_s {
+                self.gnss_dt_s = dt;
+            }
             if dt > 1e-3 && dt <= self.cfg.gap_s && k < 2.0 {
                 // Noise of the low-passed differenced velocity on two axes, over g²: 4·σ_v²·k /
                 // (g²·Δt²·(2 − k)); ×0.35 calibrates it to the noise-only case (smooth simulated
