@@ -184,6 +184,53 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
 }
 
 #[test]
+fn a_hard_turn_that_every_yaw_hypothesis_finds_inconsistent_keeps_the_bank_s_heading() {
+    use navfuse::nav::align::gsf::{GsfBank, GsfConfig};
+    // GIVEN 1 Hz GNSS stamped 0.1 s late (not told) and the s-turns flight's first turn, 17 m/s²
+    // flat: 1.7 m/s of velocity the IMU-predicted hypotheses cannot explain at its onset,
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.gnss.rate_hz = 1.0;
+    sc.gnss.latency_s = 0.1;
+    let traj = sc.trajectory().unwrap();
+    let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 1);
+    let t0 = traj.truth[0];
+    let mut bank = GsfBank::new(
+        GsfConfig::default(),
+        &t0.q_nb,
+        &Vector3::zeros(),
+        0.0,
+        t0.pos.lat_rad,
+    );
+    let (mut worst_deg, mut before_deg) = (0.0f64, 0.0f64);
+    let mut fixes = gnss.iter().filter(|f| f.v_n.is_some()).peekable();
+    for inc in &imu {
+        bank.predict(inc);
+        while let Some(f) = fixes.next_if(|f| f.t_s <= inc.t_s) {
+            bank.update(f.t_s, &f.v_n.unwrap(), 0.05, t0.pos.lat_rad);
+            let rel = f.t_s - t0.t_s;
+            let err = wrap_pi(bank.yaw().yaw_rad - traj.truth_at(inc.t_s).unwrap().euler.z)
+                .to_degrees()
+                .abs();
+            if (60.0..74.6).contains(&rel) {
+                before_deg = before_deg.max(err);
+            } else if (74.6..130.0).contains(&rel) {
+                worst_deg = worst_deg.max(err);
+            }
+        }
+    }
+    println!(
+        "1 Hz, 0.1 s late: {} velocities inconsistent with every hypothesis; yaw error before the turn ≤ {before_deg:.2}°, from its start to 130 s ≤ {worst_deg:.2}°",
+        bank.inconsistent_updates()
+    );
+    // THEN that epoch is undone, not taken as evidence (measured: 1 such velocity),
+    assert!(bank.inconsistent_updates() >= 1);
+    // AND the heading the bank had is kept through the turn (measured 4.26° before, 4.26° after;
+    // spreading the hypotheses again there made it 10.3°, then 7.7° for a minute).
+    assert!(before_deg < 4.6, "{before_deg}");
+    assert!(worst_deg < 4.6, "{worst_deg}");
+}
+
+#[test]
 fn starting_in_motion_before_a_turn_takes_the_tilt_from_the_alignment() {
     // GIVEN the node coming up at 60 s in flight (30 m/s, a 90° turn at 74.6 s) with the rotors
     // shaking the IMU (1 m/s² and 0.5 °/s rms per sample): it never looks still,

@@ -37,6 +37,9 @@
 //! GNSS gaps: without GNSS the acceleration the accelerometer sees is unknown (the hypotheses' own
 //! velocities drift), so the AHRS run on the gyros alone, and the first velocity after the gap re-seeds
 //! the hypotheses' velocities while keeping their yaws and weights: a gap is no evidence against any.
+//! So is one velocity that every hypothesis finds inconsistent (an acceleration none models, such as
+//! a time-stamp error in a hard turn); a second in a row means the bank itself is wrong and starts it
+//! again.
 //!
 //! Gyro bias: while aligning, each AHRS learns the bias from its tilt corrections (PX4's scheme); once
 //! a main filter exists its bias estimate is fed in instead ([`GsfBank::set_gyro_bias`]) — in banked
@@ -144,6 +147,11 @@ pub struct GsfBank {
     sin_lat: f64,
     composite: GsfYaw,
     updates: u64,
+    /// Velocities that every hypothesis found inconsistent, in all and in a row.
+    inconsistent: u64,
+    inconsistent_run: u32,
+    /// The hypotheses before the current update.
+    undo: Vec<Model>,
     /// Time of the last IMU sample seen.
     t_imu: f64,
     /// The tilt mean square that GNSS-acceleration noise alone explains [rad²].
@@ -207,6 +215,9 @@ impl GsfBank {
                 tilt_rms_rad: 0.0,
             },
             updates: 0,
+            inconsistent: 0,
+            inconsistent_run: 0,
+            undo: Vec::new(),
             t_imu: f64::NEG_INFINITY,
             tilt_floor_ms: 0.0,
             gnss_dt_s: 0.0,
@@ -395,18 +406,9 @@ impl GsfBank {
         let var = std_h.max(self.cfg.vel_std_min_mps).powi(2);
         if gap && self.ekf_started {
             // After a gap: re-seed the velocities, keep yaws and weights.
-            for m in &mut self.models {
-                m.x[0] = v_n.x;
-                m.x[1] = v_n.y;
-                m.p[(0, 0)] = var;
-                m.p[(1, 1)] = var;
-                m.p[(0, 1)] = 0.0;
-                m.p[(1, 0)] = 0.0;
-                m.p[(0, 2)] = 0.0;
-                m.p[(2, 0)] = 0.0;
-                m.p[(1, 2)] = 0.0;
-                m.p[(2, 1)] = 0.0;
-            }
+            self.reseed_velocities(v_n, var);
+            // The hypotheses turned with the gyros since the last update.
+            self.composite = self.compose();
             return true;
         }
         if !self.ekf_started {
@@ -420,6 +422,8 @@ impl GsfBank {
             return true;
         }
         let clip2 = self.cfg.innov_clip_sigma.powi(2);
+        // Kept to undo an epoch that every hypothesis finds inconsistent (below); reuses its buffer.
+        self.undo.clone_from(&self.models);
         for m in &mut self.models {
             let innov = Vector2::new(v_n.x - m.x[0], v_n.y - m.x[1]);
             let s = m.p.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::identity() * var;
@@ -467,13 +471,29 @@ impl GsfBank {
             total += m.weight;
         }
         if clipped == self.models.len() {
-            // Every hypothesis is inconsistent with GNSS: start the bank again from this velocity.
+            self.inconsistent += 1;
+            self.inconsistent_run += 1;
+            if self.inconsistent_run == 1 {
+                // Every hypothesis is inconsistent with this velocity: once, that is an acceleration
+                // none of them models (a time-stamp error in a hard turn: 0.1 s at 17 m/s² is
+                // 1.7 m/s), not evidence for any yaw. As after a gap: the update is undone, yaws
+                // and weights kept, the velocities re-seeded. (Spreading the hypotheses again here
+                // threw a converged heading away: at 1 Hz with 0.1 s of untold latency the bank
+                // re-converged 7° off.)
+                std::mem::swap(&mut self.models, &mut self.undo);
+                self.reseed_velocities(v_n, var);
+                self.composite = self.compose();
+                return false;
+            }
+            // Again at the next epoch: the bank itself is wrong (a start in motion on a shaking
+            // airframe): start it again from this velocity.
             let center = self.composite.yaw_rad;
             self.respread(center);
             self.ekf_started = false;
             self.update(t_s, v_n, std_h, lat_rad);
             return false;
         }
+        self.inconsistent_run = 0;
         for m in &mut self.models {
             m.weight /= total;
         }
@@ -520,6 +540,27 @@ impl GsfBank {
     /// Whether the EKF part has started (a GNSS velocity has been seen).
     pub fn started(&self) -> bool {
         self.ekf_started
+    }
+
+    /// Sets every hypothesis' velocity to `v_n` with variance `var`, uncorrelated with its yaw.
+    fn reseed_velocities(&mut self, v_n: &Vector3<f64>, var: f64) {
+        for m in &mut self.models {
+            m.x[0] = v_n.x;
+            m.x[1] = v_n.y;
+            m.p[(0, 0)] = var;
+            m.p[(1, 1)] = var;
+            m.p[(0, 1)] = 0.0;
+            m.p[(1, 0)] = 0.0;
+            m.p[(0, 2)] = 0.0;
+            m.p[(2, 0)] = 0.0;
+            m.p[(1, 2)] = 0.0;
+            m.p[(2, 1)] = 0.0;
+        }
+    }
+
+    /// Velocities that every hypothesis found inconsistent (undone, see `update`).
+    pub fn inconsistent_updates(&self) -> u64 {
+        self.inconsistent
     }
 
     pub fn updates(&self) -> u64 {
