@@ -426,6 +426,42 @@ fn the_command_line_runs_shards_from_batch_engines_and_merges_them_into_a_report
         .unwrap()
         .to_string();
     assert_eq!(alone, lines(&whole)[4]);
+    // … and its trace: a row every 0.1 s with the errors, their σ and the mode.
+    let tr = t.join("trace.csv");
+    let o = navfuse(
+        &[
+            "study",
+            "--config",
+            f,
+            "--run",
+            "4",
+            "--trace",
+            tr.to_str().unwrap(),
+        ],
+        &[],
+    );
+    ok(&o);
+    let text = std::fs::read_to_string(&tr).unwrap();
+    let mut rows = text.lines();
+    assert_eq!(
+        rows.next().unwrap(),
+        "t_s,err_n_m,err_e_m,err_d_m,std_n_m,std_e_m,std_d_m,yaw_err_deg,yaw_std_deg,mode"
+    );
+    let rows: Vec<Vec<&str>> = rows.map(|l| l.split(',').collect()).collect();
+    assert!(rows.len() > 100, "{} rows", rows.len());
+    let t_of = |r: &Vec<&str>| r[0].parse::<f64>().unwrap();
+    for w in rows.windows(2) {
+        assert_eq!(w[1].len(), 10);
+        let dt = t_of(&w[1]) - t_of(&w[0]);
+        assert!((dt - 0.1).abs() < 0.011, "trace step {dt}");
+    }
+    assert!(rows.iter().any(|r| r[9] == "Nav"), "the run reaches nav");
+    // --trace without --run is refused.
+    let o = navfuse(
+        &["study", "--config", f, "--trace", tr.to_str().unwrap()],
+        &[],
+    );
+    assert!(!o.status.success());
 
     // Shard 0 by flag, 1 as a Slurm array task (ids 1..3), 2 as a Kubernetes Indexed Job.
     let d: Vec<PathBuf> = (0..3).map(|k| t.join(format!("s{k}"))).collect();

@@ -520,12 +520,12 @@ pub struct Monitor {
 }
 
 impl Monitor {
-    /// Propagates the bank, with the main filter's current gyro bias.
     /// The white noise measured on the IMU stream (see [`GsfBank::set_noise_floor`]).
     pub fn set_noise_floor(&mut self, q_accel_h: f64, q_gyro: f64) {
         self.bank.set_noise_floor(q_accel_h, q_gyro);
     }
 
+    /// Propagates the bank, with the main filter's current gyro bias.
     pub fn predict(&mut self, raw: &ImuIncrement, main_gyro_bias_b: &Vector3<f64>) {
         self.bank.set_gyro_bias(main_gyro_bias_b);
         self.bank.predict(raw);

@@ -381,8 +381,6 @@ impl GsfBank {
             let k = (10.0 * dt * self.cfg.tilt_gain).min(1.0);
             if dt > 1e-3 && dt <= self.cfg.gap_s {
                 self.gnss_dt_s = dt;
-            }
-            if dt > 1e-3 && dt <= self.cfg.gap_s && k < 2.0 {
                 // Noise of the low-passed differenced velocity on two axes, over g²: 4·σ_v²·k /
                 // (g²·Δt²·(2 − k)); ×0.35 calibrates it to the noise-only case (smooth simulated
                 // flight, 10 Hz, σ_v 0.05 m/s: 0.9° measured, 1.15° floor).
