@@ -80,6 +80,7 @@ fn the_time_offset_state_finds_an_untold_gnss_latency_and_keeps_the_heading() {
     let mut worst_dt_err: f64 = 0.0;
     let mut worst_rms: f64 = 0.0;
     let mut worst_ratio: f64 = 0.0;
+    let mut best_rms_off = f64::INFINITY;
     for seed in 1..=3 {
         // WHEN the filter estimates the time offset as a state,
         let (sols, truth, resets) = run(seed, 10.0, 0.1, [0.0; 3], [0.0; 3], on);
@@ -88,9 +89,14 @@ fn the_time_offset_state_finds_an_untold_gnss_latency_and_keeps_the_heading() {
             .and_then(|s| s.calib)
             .expect("calibration states");
         let (wrong, rms) = heading(&sols, &truth);
-        // … and without it, for comparison.
-        let (sols_off, _, _) = run(seed, 10.0, 0.1, [0.0; 3], [0.0; 3], CalibStates::default());
+        // … and without it, for comparison (the default switches it on in motion: kept off).
+        let off = CalibStates {
+            time_offset_from_speed_mps: None,
+            ..CalibStates::default()
+        };
+        let (sols_off, _, _) = run(seed, 10.0, 0.1, [0.0; 3], [0.0; 3], off);
         let (wrong_off, rms_off) = heading(&sols_off, &truth);
+        best_rms_off = best_rms_off.min(rms_off);
         println!(
             "seed {seed}: time offset {:+.4} ± {:.4} s (true +0.1); yaw RMS last 100 s {rms:.3}°, {wrong} confidently wrong epochs, resets {resets}; without the state {rms_off:.2}°, {wrong_off}",
             c.time_offset_s, c.std_time_offset_s
@@ -107,10 +113,15 @@ fn the_time_offset_state_finds_an_untold_gnss_latency_and_keeps_the_heading() {
     println!(
         "worst: time offset error {worst_dt_err:.4} s ({worst_ratio:.2} σ), yaw RMS {worst_rms:.3}°"
     );
-    // Measured: 6.1 ms at most (2.9 σ), yaw RMS 0.041–0.075° (19–47° without the state).
-    assert!(worst_dt_err < 0.008, "time offset error {worst_dt_err}");
-    assert!(worst_ratio < 3.5, "time offset error {worst_ratio} σ");
-    assert!(worst_rms < 0.12, "yaw RMS {worst_rms}°");
+    // Measured: 1.0 ms at most (0.88 σ), yaw RMS 0.017–0.050° (24–47° without the state). With the
+    // first-order delayed velocity v − a·δt of the previous stop: 6.1 ms (2.9 σ), 0.041–0.075°.
+    assert!(worst_dt_err < 0.002, "time offset error {worst_dt_err}");
+    assert!(worst_ratio < 1.5, "time offset error {worst_ratio} σ");
+    assert!(worst_rms < 0.07, "yaw RMS {worst_rms}°");
+    assert!(
+        best_rms_off > 10.0,
+        "without the state: yaw RMS {best_rms_off}°"
+    );
 }
 
 #[test]
@@ -159,8 +170,13 @@ fn the_lever_arm_state_corrects_a_mismeasured_lever_arm() {
         );
     }
     println!("worst horizontal lever-arm error {worst_err:.3} m ({worst_ratio:.2} σ)");
-    // Measured: 0.041 m at most (2.4 σ; σ 0.016–0.017 m); vertical σ stays 0.29 m.
-    assert!(worst_err < 0.06, "lever-arm error {worst_err} m");
+    // Measured: 0.090 m at most (1.15 σ; σ 0.076–0.079 m forward, 0.016 m sideways); vertical σ
+    // stays 0.29 m. The forward lever arm trades against the time offset, which switches itself on
+    // in motion (in a turn ω·l_x and ω·v·δt are the same sideways velocity: 1 ms is 3 cm at 30 m/s),
+    // so its error follows δt's (+0.0001 / +0.0034 / +0.0026 ± 0.0029 s). With the first-order
+    // delayed velocity of the previous stop: 0.049 m (0.93 σ), δt +0.0001 / +0.0020 / −0.0001 s; before
+    // the time offset switched itself on, 0.041 m (2.4 σ, σ 0.016–0.017 m).
+    assert!(worst_err < 0.11, "lever-arm error {worst_err} m");
     assert!(worst_ratio < 3.5, "lever-arm error {worst_ratio} σ");
 }
 

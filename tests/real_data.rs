@@ -731,12 +731,14 @@ fn calibrate_finds_the_drive_s_mounting_from_the_course() {
         "mounting from the course {m:?} (installer [0, -6.79, 5.35]); outages largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°",
         o.mean_max_inside_m, o.max_max_inside_m, r.course.median_abs_deg
     );
-    // THEN the pitch and yaw come back near the installer's (measured −6.848°, 5.807°: 0.06° and
-    // 0.46° from the installer's; −6.919° and 5.892° with the velocity-timed latency of 0.256 s),
-    assert!((m[1] + 6.848).abs() < 0.05, "{m:?}");
-    assert!((m[2] - 5.807).abs() < 0.05, "{m:?}");
-    // AND the drive navigates as with the installer's mounting (measured 7.29 / 20.37 m; with the
-    // installer's mounting calibrated 7.33 / 20.30 m).
+    // THEN the pitch and yaw come back near the installer's (measured −6.845°, 5.656°: 0.06° and
+    // 0.31° from the installer's; until this stop's delayed-velocity history and latency hand-over
+    // −6.848°, 5.807° — the yaw is the filter's heading against the course, and moves with it;
+    // −6.919° and 5.892° with the velocity-timed latency of 0.256 s),
+    assert!((m[1] + 6.845).abs() < 0.05, "{m:?}");
+    assert!((m[2] - 5.656).abs() < 0.05, "{m:?}");
+    // AND the drive navigates as with the installer's mounting (measured 7.32 / 20.23 m, before
+    // 7.29 / 20.37 m; with the installer's mounting calibrated 7.33 / 20.30 m).
     assert_eq!(r.sum.engine.resets, 0);
     assert!(o.mean_max_inside_m < 7.55, "{o:?}");
     assert!(o.max_max_inside_m < 20.8, "{o:?}");

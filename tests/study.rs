@@ -271,12 +271,10 @@ fn the_mismatch_preset_sets_the_sensor_apart_from_the_filter_and_its_clean_cells
         ("all-together", "0.1"),
         ("imu-rate", "400.0"),
         ("gnss-rate-latency", "gnss.latency_s=0.0;gnss.rate_hz=5.0"),
-        // 0.1 s of untold latency at 5 Hz: every run diverges without the time-offset state; with it
-        // none, converged within 15 s (31 seeds).
-        (
-            "gnss-latency-time-offset-state",
-            "gnss.latency_s=0.1;gnss.rate_hz=5.0",
-        ),
+        // 0.1 s of untold latency at 5 Hz: every run diverges without the time-offset state (the
+        // group gnss-latency-no-time-offset-state); with it, the default, none, converged within
+        // 15 s (31 seeds).
+        ("gnss-rate-latency", "gnss.latency_s=0.1;gnss.rate_hz=5.0"),
         ("lever-arm-1.5m", ""),
         ("no-imu-spec", ""),
     ] {
@@ -334,6 +332,31 @@ fn a_slowly_wandering_gnss_position_error_scales_the_position_noise_instead_of_f
         assert_eq!(s.false_confidence_epochs, 0, "seed {seed}");
         let yaw = s.steady.yaw_deg.map(|e| e.rms).unwrap_or(f64::INFINITY);
         assert!(yaw < 0.09, "seed {seed}: steady yaw RMS {yaw}°");
+    }
+}
+
+#[test]
+fn with_fixes_0_2_s_late_at_10_hz_the_time_offset_state_models_the_turns_from_the_velocity_it_had()
+{
+    // The mismatch study's 10 Hz cell with 0.2 s of untold latency. While the time-offset state
+    // predicted the delayed velocity as v − a·δt with a low-passed over 0.2 s, a hard turn's onset
+    // (17 m/s², 33 °/s) was 0.5 m/s off; seeds 1, 4 and 10 converged only after 195 / 135 / 195 s
+    // (steady yaw RMS 1.62 / 2.39 / 3.24°, 2–3 divergence inflations each), 12 of 31 runs of the
+    // cell within the flight. With the velocity history: 14.4 / 9.6 / 14.2 s, 0.061 / 0.043 /
+    // 0.028°, no inflation; all 31 converge. Limits a little above the measured.
+    let plan = mismatch_plan();
+    let cell = "gnss.latency_s=0.2;gnss.rate_hz=10.0";
+    let limits = [(16.0, 0.08), (12.0, 0.06), (16.0, 0.04)];
+    for ((seed, s), (max_t, max_yaw)) in cell_scores(&plan, "gnss-rate-latency", cell, &[1, 4, 10])
+        .into_iter()
+        .zip(limits)
+    {
+        assert!(!s.diverged, "seed {seed}: {}", s.diverged_reason);
+        assert_eq!(s.divergences, 0, "seed {seed}");
+        let t = s.t_converged_s.expect("converges");
+        assert!(t < max_t, "seed {seed}: converged at {t} s");
+        let yaw = s.steady.yaw_deg.map(|y| y.rms).expect("a steady window");
+        assert!(yaw < max_yaw, "seed {seed}: steady yaw RMS {yaw}°");
     }
 }
 

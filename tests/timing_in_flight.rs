@@ -90,18 +90,19 @@ fn flight(seed: u64, latency_s: f64, rtk: bool, auto_state: bool) -> Outcome {
 #[test]
 fn a_latency_found_on_banked_turns_is_unbiased() {
     // Measured (seeds 1–3, fixes 0.1 s late; the time-offset state switching itself on, the
-    // default): latency −0.1040 / −0.1008 / −0.1019 s; position fixes refused 4 / 3 / 6, divergences
-    // 1 / 0 / 1; largest yaw error after 100 s 1.22 / 2.06 / 0.85° (before correlated position
-    // innovations with an agreeing velocity scaled the position's R instead of fading: refused
-    // 6 / 3 / 4, divergences 2 / 0 / 0, 0.77 / 2.06 / 0.98°). Without the state (the previous
-    // stop): −0.1049 / −0.1030 / −0.1047 s, refused 4 / 7 / 14, divergences 2 / 2 / 9, and the first
-    // turn, flown before anything was known of the latency, threw the heading off by up to 53° on the
-    // leg after it (seeds 2, 3). Before the gyro was projected on the filter's "down" (the
+    // default): latency −0.1040 / −0.1008 / −0.1019 s; no position fix refused, no divergence;
+    // largest yaw error after 100 s 0.14 / 0.08 / 0.07°. Until the latency applied in flight (at
+    // 77 s, in the first turn) was taken out of the time-offset state, which had found it before the
+    // turn (δt ≈ +0.098 s), the fixes were modelled twice as late until the state unlearned it over
+    // the next minute: refused 3–6, divergences 0–2, 1.22 / 2.06 / 0.85°, the heading drifting on the
+    // leg after the turn. Without the state (two stops back): −0.1049 / −0.1030 / −0.1047 s,
+    // refused 4 / 7 / 14, divergences 2 / 2 / 9, and the first turn threw the heading off by up to 53°
+    // on the leg after it (seeds 2, 3). Before the gyro was projected on the filter's "down" (the
     // accelerometer's "up", the latency applied without moving the state): seed 1 −0.1546 s, 28
     // refused, 14 divergences, the heading lost (180° off).
     // Per seed: (refused position fixes, divergences, largest yaw error [deg]) allowed, a little above
     // the measured.
-    let limits = [(6, 2, 1.45), (5, 2, 2.4), (8, 2, 1.1)];
+    let limits = [(1, 0, 0.2), (1, 0, 0.12), (1, 0, 0.1)];
     for (seed, (max_refused, max_div, max_yaw)) in (1..=3).zip(limits) {
         let o = flight(seed, 0.1, true, true);
         println!(
@@ -130,12 +131,14 @@ fn the_time_offset_state_switches_itself_on_and_holds_the_heading_through_the_tu
     // of validity is never determined against 0.5 m positions, so the estimator never applies a
     // latency, and the first turn, flown with the fixes 0.2 s off, used to throw the heading away
     // (all 31 runs of the cell lost it). The time-offset state, on by itself above 5 m/s, takes it.
-    // Measured (seeds 1–3): with the state (on at the first fix above 5 m/s) it ends at +0.2007 /
-    // +0.2020 / +0.2026 s, the largest yaw error after 100 s is 0.31 / 0.76 / 0.23°, divergences
-    // 1 / 2 / 2; without it the heading ends 180° off (10 / 15 / 11 divergences).
+    // Measured (seeds 1–3): with the state (on at the first fix above 5 m/s) it ends at +0.1999 /
+    // +0.2003 / +0.2003 s, the largest yaw error after 100 s is 0.23 / 0.20 / 0.15°, divergences
+    // 1 / 1 / 1 (with the first-order delayed velocity v − a·δt: +0.2007 / +0.2020 / +0.2026 s,
+    // 0.31 / 0.76 / 0.23°, 1 / 2 / 2); without it the heading ends 180° off (10 / 15 / 11
+    // divergences).
     // Per seed: (divergences, largest yaw error [deg]) allowed with the state, a little above the
     // measured.
-    let limits = [(2, 0.45), (3, 1.0), (3, 0.35)];
+    let limits = [(1, 0.3), (1, 0.27), (1, 0.2)];
     for (seed, (max_div, max_yaw)) in (1..=3).zip(limits) {
         let on = flight(seed, 0.2, false, true);
         let off = flight(seed, 0.2, false, false);

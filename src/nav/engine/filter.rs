@@ -113,6 +113,9 @@ impl Filter {
     pub fn retard(&mut self, dt_s: f64) {
         with_filter!(self, f => f.retard(dt_s))
     }
+    pub fn absorb_latency_step(&mut self, step_s: f64) -> f64 {
+        with_filter!(self, f => f.absorb_latency_step(step_s))
+    }
     pub fn inflate_covariance(&mut self, s: f64) {
         with_filter!(self, f => f.inflate_covariance(s))
     }

@@ -340,10 +340,11 @@ impl Engine {
             // At most a fifth of the sample interval per sample: the solution's times stay increasing.
             let step = (e.value_s - self.latency_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
             match &mut self.phase {
-                // The fixes from now on land `step` later on the IMU's time base: the running state
-                // moves back with them.
+                // The fixes from now on land `step` later on the IMU's time base: the time-offset
+                // state gives up what of it it had found, the running state moves back by the rest.
                 Phase::Running(f) => {
-                    f.retard(step);
+                    let absorbed = f.absorb_latency_step(step);
+                    f.retard(step - absorbed);
                     self.latency_s += step;
                     // … and so do the fixes already queued.
                     for p in self.pending.iter_mut() {

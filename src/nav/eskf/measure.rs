@@ -4,7 +4,47 @@
 
 use super::*;
 
+/// The mechanization's motion `δt` (the time offset) before now: what a GNSS fix applied now
+/// describes.
+struct Delayed {
+    /// Velocity at t − δt, NED [m/s].
+    v_n: Vector3<f64>,
+    /// Displacement from t − δt to t, NED [m], and its derivative w.r.t. δt [m/s].
+    disp_n: Vector3<f64>,
+    disp_rate_n: Vector3<f64>,
+}
+
 impl<const N: usize> Eskf<N> {
+    /// The motion δt before now from the velocity history; first order (`v − a·δt`, `v·δt`) where the
+    /// history does not reach (δt < 0, a history just cleared) and always without the time offset.
+    /// The velocity's Jacobian w.r.t. δt stays `−a^n`, the low-passed acceleration: the history's own
+    /// slope over ±0.1 s is noisier, and with it the mismatch study's ×100 noise cells diverged in
+    /// 7 runs instead of 4.
+    fn delayed(&self) -> Delayed {
+        let dt = self.time_offset();
+        let first_order = Delayed {
+            v_n: self.nav.v_n - self.acc_n * dt,
+            disp_n: self.nav.v_n * dt,
+            disp_rate_n: self.nav.v_n,
+        };
+        if dt <= 0.0 {
+            return first_order;
+        }
+        let (now, t) = ((self.nav.t_s, self.nav.v_n), self.nav.t_s - dt);
+        match (
+            self.hist.velocity_at(t, now),
+            self.hist.displacement_since(t, now),
+        ) {
+            (Some(v_n), Some(disp_n)) => Delayed {
+                v_n,
+                disp_n,
+                disp_rate_n: v_n,
+            },
+            _ => first_order,
+        }
+    }
+
+    /// Antenna position predicted from the state, and its Jacobian w.r.t. the error state.
     /// The innovation is expressed as a NED vector [m] by [`Self::position_innovation`].
     pub fn position_jacobian(&self, lever_arm_b: &Vector3<f64>) -> SMatrix<f64, 3, N> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
@@ -18,7 +58,8 @@ impl<const N: usize> Eskf<N> {
             let c = idx::cal(N);
             h.fixed_view_mut::<3, 3>(0, idx::VEL)
                 .copy_from(&(-Matrix3::identity() * self.time_offset()));
-            h.fixed_view_mut::<3, 1>(0, c).copy_from(&(-self.nav.v_n));
+            h.fixed_view_mut::<3, 1>(0, c)
+                .copy_from(&(-self.delayed().disp_rate_n));
             if Self::HAS_LEVER {
                 h.fixed_view_mut::<3, 3>(0, c + 1).copy_from(&c_nb);
             }
@@ -46,11 +87,12 @@ impl<const N: usize> Eskf<N> {
             dlon * e.rn_h * e.cos_lat,
             -(meas.alt_m - self.nav.pos.alt_m),
         ) - l_n
-            + self.nav.v_n * self.time_offset()
+            + self.delayed().disp_n
     }
 
     /// Antenna velocity predicted from the state, NED [m/s], for the corrected body rate `omega_ib_b`
-    /// (at `gnss_dt_s` before now: the velocity measurement's model).
+    /// (the vehicle's velocity `gnss_dt_s` before now, from the history: the velocity measurement's
+    /// model; the lever-arm terms at the current attitude and rate).
     pub fn antenna_velocity(
         &self,
         lever_arm_b: &Vector3<f64>,
@@ -60,9 +102,8 @@ impl<const N: usize> Eskf<N> {
         let e = EarthAt::new(&self.nav.pos);
         let w_in = e.omega_ie_n + e.omega_en_n(&self.nav.v_n);
         let lever_arm_b = &self.lever(lever_arm_b);
-        self.nav.v_n + c_nb * omega_ib_b.cross(lever_arm_b)
+        self.delayed().v_n + c_nb * omega_ib_b.cross(lever_arm_b)
             - w_in.cross(&(c_nb * lever_arm_b))
-            - self.acc_n * self.time_offset()
     }
 
     /// The kinematic acceleration the time-offset state's velocity model uses, NED [m/s²].
@@ -155,8 +196,9 @@ impl<const N: usize> Eskf<N> {
         nav.pos.alt_m -= dx[idx::POS + 2];
         let dv = dx.fixed_rows::<3>(idx::VEL);
         nav.v_n += dv;
-        // The correction is no acceleration.
+        // The correction is no acceleration; it holds over the history too.
         self.v_at_flush += dv;
+        self.hist.shift(&dv.into());
         let phi: Vector3<f64> = dx.fixed_rows::<3>(idx::ATT).into();
         nav.q_nb = quat_from_rotvec(&phi) * nav.q_nb;
         nav.q_nb.renormalize();
@@ -288,6 +330,7 @@ impl<const N: usize> Eskf<N> {
         if let Some((v, s)) = v_n {
             self.nav.v_n = *v;
             self.v_at_flush = *v;
+            self.hist.clear();
             clear(idx::VEL, s);
         }
         self.apply_floors();
@@ -306,9 +349,31 @@ impl<const N: usize> Eskf<N> {
         let dv = -self.acc_n * dt_s;
         self.nav.v_n += dv;
         self.v_at_flush += dv;
+        // The stored motion moves with the state.
+        self.hist.retime(dt_s, self.nav.t_s);
         let omega = self.omega_ib_b();
         self.nav.q_nb *= quat_from_rotvec(&(-omega * dt_s));
         self.nav.q_nb.renormalize();
+    }
+
+    /// The fixes from now on land `step_s` later on the IMU's time base: the part of that the time-offset
+    /// state had already found (the state's δt is a fix `δt` late; mapped `step_s` later it is
+    /// `δt + step_s` late) moves out of that state, towards 0 and never past it; returns that part.
+    /// The rest is the caller's to move the state by ([`Self::retard`]). Without it the state would
+    /// keep the offset the mapping just removed, the fixes would be modelled twice as late, and the
+    /// filter would unlearn it only through its turns (a minute of heading drift on RTK fixes).
+    pub fn absorb_latency_step(&mut self, step_s: f64) -> f64 {
+        if !(Self::HAS_CAL && step_s.is_finite()) {
+            return 0.0;
+        }
+        let dt = self.err.gnss_dt_s;
+        let a = if step_s < 0.0 {
+            step_s.max(-dt.max(0.0))
+        } else {
+            step_s.min((-dt).max(0.0))
+        };
+        self.err.gnss_dt_s += a;
+        a
     }
 
     /// Multiplies the whole covariance by `s` (≥ 1): the filter admits it was overconfident, keeping the

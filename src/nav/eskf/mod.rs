@@ -16,9 +16,12 @@
 //!   and 22-state filters: it alone; 19 and 25: with the lever arm) (a measurement applied at filter time t describes the antenna at t − δt:
 //!   whatever latency the configuration and the timing estimator did not remove) and the correction
 //!   `δl^b` [m] to the configured lever arm, both random walks. Measurement model:
-//!   `p̃ = p + C_nb·(l + δl) − v^n·δt`, `ṽ = v_ant(l + δl) − a^n·δt`, with `a^n` the kinematic
-//!   acceleration of the mechanization over the last 0.2 s (Li & Mourikis, "Online temporal
-//!   calibration for camera–IMU systems", IJRR 2014, do the same for a camera's time offset).
+//!   `p̃ = p(t − δt) + C_nb·(l + δl)`, `ṽ = v(t − δt) + (lever-arm terms of l + δl)`, with the
+//!   delayed position and velocity read off the mechanization's own velocity over the last 2 s
+//!   (`history.rs`; first order, `p − v·δt` and `v − a^n·δt`, where it does not reach), and the
+//!   Jacobians `∂/∂δt = −v(t − δt)`, `−a^n`, `a^n` the kinematic acceleration low-passed over 0.2 s
+//!   (Li & Mourikis, "Online temporal calibration for camera–IMU systems", IJRR 2014, do the same for
+//!   a camera's time offset).
 //!
 //! Sensor model: `ω̃ = (I + diag(s_g))·ω + b_g + n_g`, `f̃ = (I + diag(s_a))·f + b_a + n_a`.
 
@@ -30,8 +33,10 @@ use super::stats::chi2_quantile;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 mod dynamics;
+mod history;
 mod measure;
 pub use dynamics::{error_dynamics, euler_std_from_phi_cov, kalman_gain_step, symmetrize};
+use history::VelocityHistory;
 
 /// Indices of the error-state blocks.
 pub mod idx {
@@ -303,6 +308,8 @@ pub struct Eskf<const N: usize> {
     /// state's velocity Jacobian), and the velocity at the last covariance propagation.
     acc_n: Vector3<f64>,
     v_at_flush: Vector3<f64>,
+    /// The velocity at every covariance epoch of the last 2 s (the time-offset state's model).
+    hist: VelocityHistory,
 }
 
 /// Low-pass time constant of [`Eskf`]'s kinematic acceleration [s].
@@ -401,6 +408,7 @@ impl<const N: usize> Eskf<N> {
             rts: None,
             acc_n: Vector3::zeros(),
             v_at_flush: nav.v_n,
+            hist: VelocityHistory::default(),
         };
         f.apply_floors();
         f
@@ -574,6 +582,9 @@ impl<const N: usize> Eskf<N> {
         );
         self.acc_n += (a.0 - self.acc_n) * a.1;
         self.v_at_flush = self.nav.v_n;
+        if Self::HAS_CAL {
+            self.hist.push(self.nav.t_s, self.nav.v_n);
+        }
         self.propagate_covariance(&omega, &f_b, t);
         self.acc_dtheta = Vector3::zeros();
         self.acc_dvel = Vector3::zeros();

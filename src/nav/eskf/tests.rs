@@ -381,3 +381,122 @@ fn heading_reset_keeps_tilt_and_sets_variance() {
     assert_eq!(f.p[(idx::ATT + 2, idx::BG)], 0.0);
     let _ = UnitQuaternion::<f64>::identity();
 }
+
+/// A filter that has flown 3 s of a hard level turn (17 m/s² sideways at 0.576 rad/s, the s-turns
+/// flight's hardest), with `gnss_dt_s` = 0.2 s, and the velocity it had at every IMU step.
+fn after_a_turn<const N: usize>() -> (Eskf<N>, Vec<(f64, Vector3<f64>)>) {
+    let mut f = filter::<N>();
+    f.nav.q_nb = quat_from_euler(0.0, 0.0, 0.4);
+    f.nav.v_n = f.nav.q_nb * Vector3::new(29.5, 0.0, 0.0);
+    f.err.gnss_dt_s = 0.2;
+    let g = crate::nav::earth::normal_gravity(f.nav.pos.lat_rad, f.nav.pos.alt_m);
+    let (w, a) = (0.576, 17.0);
+    let err = f.err;
+    let raw = |t: f64| {
+        // The raw sensor reads what the corrected one should, through the filter's own errors.
+        let omega = Vector3::new(0.0, 0.0, w).component_mul(&err.sg_b.add_scalar(1.0)) + err.bg_b;
+        let f_b = Vector3::new(0.0, a, -g).component_mul(&err.sa_b.add_scalar(1.0)) + err.ba_b;
+        ImuIncrement::from_rates(t, 0.005, &omega, &f_b)
+    };
+    let mut seen = vec![(f.nav.t_s, f.nav.v_n)];
+    for k in 1..=600 {
+        f.predict(&raw(k as f64 * 0.005));
+        seen.push((f.nav.t_s, f.nav.v_n));
+    }
+    (f, seen)
+}
+
+#[test]
+fn in_a_hard_turn_the_time_offset_model_uses_the_velocity_the_filter_had() {
+    let (f, seen) = after_a_turn::<16>();
+    let t = f.nav.t_s - 0.2;
+    let k = seen.iter().position(|s| s.0 >= t - 1e-9).unwrap();
+    let v_then = seen[k].1;
+    let v = f.antenna_velocity(&Vector3::zeros(), &f.omega_ib_b());
+    assert!((v - v_then).norm() < 0.01, "{}", (v - v_then).norm());
+    // The first-order model it replaces is 0.20 m/s off here (the turn's acceleration turned by
+    // 6.6° over 0.2 s and its 0.2 s low-pass lags).
+    let first_order = f.nav.v_n - f.acc_n * 0.2;
+    assert!(
+        (first_order - v_then).norm() > 0.15,
+        "{}",
+        (first_order - v_then).norm()
+    );
+    // The position: the antenna where the filter was 0.2 s ago.
+    let disp: Vector3<f64> = seen[k..]
+        .windows(2)
+        .map(|p| (p[0].1 + p[1].1) * (0.5 * (p[1].0 - p[0].0)))
+        .sum();
+    let then = f.nav.pos.offset_ned(&(-disp));
+    assert!(f.position_innovation(&then, &Vector3::zeros()).norm() < 0.01);
+}
+
+#[test]
+fn the_time_offset_jacobians_with_a_velocity_history_match_finite_differences() {
+    fn check<const N: usize>() {
+        let (f0, _) = after_a_turn::<N>();
+        let lever = Vector3::new(0.8, -0.3, -1.2);
+        let w = f0.omega_ib_b();
+        let meas = f0.nav.pos.offset_ned(&Vector3::new(0.3, -0.2, 0.1));
+        let (hp, hv) = (
+            f0.position_jacobian(&lever),
+            f0.velocity_jacobian(&lever, &w),
+        );
+        let c = idx::cal(N);
+        for (j, s, tol) in [
+            (idx::VEL, 1e-3, 1e-6),
+            (idx::VEL + 1, 1e-3, 1e-6),
+            (c, 1e-4, 0.02),
+        ] {
+            let mut dx = SVector::<f64, N>::zeros();
+            dx[j] = s;
+            let (mut a, mut b) = (f0.clone(), f0.clone());
+            a.inject(&dx);
+            b.inject(&(-dx));
+            // The innovation is measured − predicted.
+            let cp = (b.position_innovation(&meas, &lever) - a.position_innovation(&meas, &lever))
+                / (2.0 * s);
+            let cv = (a.antenna_velocity(&lever, &w) - b.antenna_velocity(&lever, &w)) / (2.0 * s);
+            for i in 0..3 {
+                // The velocity's δt column is the low-passed acceleration, not the one segment's
+                // slope: 2 %.
+                let scale = 1.0 + hp.column(j).norm().max(hv.column(j).norm());
+                assert!(
+                    (cp[i] - hp[(i, j)]).abs() < tol * scale,
+                    "Hp[{i},{j}] {} vs {}",
+                    hp[(i, j)],
+                    cp[i]
+                );
+                assert!(
+                    (cv[i] - hv[(i, j)]).abs() < tol * scale,
+                    "Hv[{i},{j}] {} vs {}",
+                    hv[(i, j)],
+                    cv[i]
+                );
+            }
+        }
+    }
+    check::<16>();
+    check::<19>();
+    check::<25>();
+}
+
+#[test]
+fn a_latency_step_moves_out_of_the_time_offset_state_towards_zero_and_never_past_it() {
+    let mut f = filter::<16>();
+    f.err.gnss_dt_s = 0.098;
+    // Fixes mapped 0.002 s earlier: the state had them 0.098 s late, now 0.096.
+    assert_eq!(f.absorb_latency_step(-0.002), -0.002);
+    assert!((f.err.gnss_dt_s - 0.096).abs() < 1e-15);
+    // A step larger than what the state holds: only that moves, the rest is the caller's.
+    assert!((f.absorb_latency_step(-0.2) + 0.096).abs() < 1e-15);
+    assert_eq!(f.err.gnss_dt_s, 0.0);
+    assert_eq!(f.absorb_latency_step(-0.01), 0.0);
+    // The other way round: a state that has the fixes early gives that up to a later mapping.
+    f.err.gnss_dt_s = -0.05;
+    assert_eq!(f.absorb_latency_step(0.02), 0.02);
+    assert_eq!(f.absorb_latency_step(-0.02), 0.0);
+    // Without the state nothing moves.
+    let mut g = filter::<15>();
+    assert_eq!(g.absorb_latency_step(-0.1), 0.0);
+}
