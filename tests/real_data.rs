@@ -683,8 +683,9 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
         .collect();
     println!("calibrated lever arm {lever:?}");
     assert!(lever.iter().all(|v| v.abs() < 0.1), "{lever:?}");
-    // Measured: largest error inside the 8 windows mean 7.33 m, max 20.30 m (hand-made config
-    // 7.40 / 19.60 m, installer only 7.57 / 20.39 m); yaw − course median 0.35°, p95 1.01°; 0 resets.
+    // Measured: largest error inside the 8 windows mean 7.31 m, max 20.15 m (hand-made config
+    // 7.40 / 19.60 m, installer only 7.58 / 20.42 m); yaw − course median 0.36°, p95 0.94°; 0 resets
+    // (before this stop's time-offset changes 7.33 / 20.30 m, 0.35° / 1.01°).
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,

@@ -88,14 +88,27 @@ fn an_interrupted_study_resumes_without_repeating_or_losing_runs() {
     assert_eq!(second.already_done, 5);
     assert_eq!(second.ran, 7);
     let text = std::fs::read_to_string(&csv).unwrap();
-    let mut idx: Vec<usize> = text
+    let idx: Vec<usize> = text
         .lines()
         .skip(1)
         .map(|l| parse_row(l).expect("every line complete").index)
         .collect();
-    idx.sort();
-    assert_eq!(idx, (0..12).collect::<Vec<_>>(), "each run exactly once");
+    assert_eq!(
+        idx,
+        (0..12).collect::<Vec<_>>(),
+        "each run exactly once, in order"
+    );
     assert_eq!(lines(dir.path()), lines(whole.path()));
+    // Complete, the file is in run-index order: the interrupted and resumed study and the whole one
+    // are the same bytes (another whole run too, whatever the threads' timing).
+    let whole_csv = std::fs::read(whole.path().join("runs.csv")).unwrap();
+    assert_eq!(std::fs::read(&csv).unwrap(), whole_csv);
+    let again = tempfile::tempdir().unwrap();
+    run_study(SMALL, &plan, &opts(again.path())).unwrap();
+    assert_eq!(
+        std::fs::read(again.path().join("runs.csv")).unwrap(),
+        whole_csv
+    );
     // A different study in the same directory is refused.
     let other = SMALL.replace("seeds = 3", "seeds = 4");
     let p2 = Study::from_toml(&other).unwrap().plan().unwrap();

@@ -4,8 +4,10 @@
 //!
 //! Output directory layout:
 //! - `study.toml`: the study as given (a resume must be for the same study);
-//! - `runs.csv`, or `runs-shard-K-of-N.csv` for a shard: one row per run, in completion order (the
-//!   report orders by run index); a torn last line (power cut) is cut off on resume;
+//! - `runs.csv`, or `runs-shard-K-of-N.csv` for a shard: one row per run, appended in completion
+//!   order while the shard runs (a torn last line, after a power cut, is cut off on resume) and
+//!   rewritten in run-index order once the shard is complete, so that the same study gives the same
+//!   bytes whatever the threads' timing;
 //! - `meta.json` / `meta-shard-K-of-N.json`: wall time, runs per second, threads, peak memory.
 
 use crate::eval::study::{Plan, Study, TrajKey, csv_header, in_shard, parse_row};
@@ -252,6 +254,9 @@ pub fn run_study(
         .join()
         .map_err(|_| StudyRunError::Refused("the CSV writer panicked".into()))??;
     bar.finish_and_clear();
+    if already + ran == shard_runs.len() {
+        sort_rows(&csv)?;
+    }
     let wall = t_start.elapsed().as_secs_f64();
     let outcome = StudyOutcome {
         study: plan.study.name.clone(),
@@ -271,6 +276,40 @@ pub fn run_study(
     let text = serde_json::to_string_pretty(&outcome).expect("serializable");
     std::fs::write(&meta, text).map_err(io_err(&meta))?;
     Ok(outcome)
+}
+
+/// Rewrites a complete shard's CSV with its rows in run-index order (through a temporary file and a
+/// rename: an interruption leaves the old file or the new one, each complete).
+fn sort_rows(csv: &Path) -> Result<(), StudyRunError> {
+    let text = std::fs::read_to_string(csv).map_err(io_err(csv))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    let mut rows: Vec<(usize, &str)> = Vec::new();
+    for l in lines {
+        let row = parse_row(l).ok_or_else(|| {
+            StudyRunError::Refused(format!(
+                "{}: an incomplete row after the run",
+                csv.display()
+            ))
+        })?;
+        rows.push((row.index, l));
+    }
+    rows.sort_by_key(|r| r.0);
+    let mut out = String::with_capacity(text.len());
+    out.push_str(header);
+    out.push('\n');
+    for (_, l) in rows {
+        out.push_str(l);
+        out.push('\n');
+    }
+    let tmp = csv.with_extension("csv.sorting");
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(out.as_bytes())?;
+        f.sync_data()?;
+        std::fs::rename(&tmp, csv)
+    };
+    write().map_err(io_err(csv))
 }
 
 /// Every complete row of every `runs*.csv` in `dirs`, deduplicated by run index (two different rows
