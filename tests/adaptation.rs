@@ -10,7 +10,9 @@ use navfuse::nav::engine::{Engine, InitMethod, Mode, YawInit};
 use navfuse::nav::imu_spec::{ImuSpec, ImuSpecConfig, PerAxis};
 use navfuse::nav::rotation::wrap_pi;
 use navfuse::nav::{ImuIncrement, Solution};
+use navfuse::replay::ReplaySummary;
 use navfuse::sim::Scenario;
+use navfuse::sim::motion::Trajectory;
 use navfuse::sim::scenario::simulate;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -49,6 +51,22 @@ fn heading_honesty(sols: &[Solution], truth: &navfuse::eval::compare::Truth) -> 
     (wrong, last)
 }
 
+/// One simulated flight of `sc` (seed `seed`), the filter given `spec` and the heading unknown: its
+/// solutions and the replay summary.
+fn fly_heading_unknown(
+    sc: &Scenario,
+    traj: &Trajectory,
+    spec: &ImuSpec,
+    seed: u64,
+) -> (Vec<Solution>, ReplaySummary) {
+    let (imu, gnss) = simulate(traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
+    let mut cfg = engine_config_for_sim(traj, spec, &sc.gnss, sc.still_s, 5.0, seed);
+    cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
+    let mut sols = Vec::new();
+    let sum = run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
+    (sols, sum)
+}
+
 #[test]
 fn an_overconfident_spec_on_a_real_mems_recovers_without_resets_or_false_confidence() {
     // GIVEN a MEMS with a 0.1 °/s turn-on gyro bias and a filter told it is tactical grade (1 °/h),
@@ -61,18 +79,7 @@ fn an_overconfident_spec_on_a_real_mems_recovers_without_resets_or_false_confide
     let mut worst_resets = 0;
     let mut worst_end: f64 = 0.0;
     for seed in 1..=4 {
-        let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
-        let mut cfg = engine_config_for_sim(
-            &traj,
-            &ImuSpec::tactical_grade(),
-            &sc.gnss,
-            sc.still_s,
-            5.0,
-            seed,
-        );
-        cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
-        let mut sols = Vec::new();
-        let sum = run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
+        let (sols, sum) = fly_heading_unknown(&sc, &traj, &ImuSpec::tactical_grade(), seed);
         let (wrong, end) = heading_honesty(&sols, &truth);
         println!(
             "seed {seed}: {wrong} confidently wrong epochs, yaw error at the end {end:.2}°, resets {}, divergences {}, fadings {} (largest {:.1})",
@@ -153,18 +160,7 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
     sc.gnss.rate_hz = 1.0;
     let traj = sc.trajectory().unwrap();
     let truth = truth_records(&traj);
-    let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 5);
-    let mut cfg = engine_config_for_sim(
-        &traj,
-        &ImuSpec::mems_mid_grade(),
-        &sc.gnss,
-        sc.still_s,
-        5.0,
-        5,
-    );
-    cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
-    let mut sols = Vec::new();
-    run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
+    let (sols, _) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), 5);
     // THEN it hands over to nav after the first turn and is right and honest from then on.
     let t_nav = sols
         .iter()
@@ -181,6 +177,41 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
     assert_eq!(wrong, 0);
     // (measured 0.04°; 0.12° before)
     assert!(end < 0.1, "{end}");
+}
+
+#[test]
+fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
+    // GIVEN GNSS at 1 Hz whose stamps are 0.2 s late (not told), the heading unknown: in the first
+    // turn the late velocities turn 6.6° behind the IMU, more than the bank's hand-over σ,
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.gnss.rate_hz = 1.0;
+    sc.gnss.latency_s = 0.2;
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let t0 = traj.truth[0].t_s;
+    let (mut worst_nav, mut worst_end, mut wrong_total) = (0.0f64, 0.0f64, 0);
+    for seed in 1..=6 {
+        let (sols, _) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), seed);
+        let t_nav = sols
+            .iter()
+            .find(|s| s.mode == Mode::Nav)
+            .map_or(f64::INFINITY, |s| s.t_s - t0);
+        let (wrong, end) = heading_honesty(&sols, &truth);
+        println!(
+            "seed {seed}: nav at {t_nav:.1} s, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°"
+        );
+        worst_nav = worst_nav.max(t_nav);
+        worst_end = worst_end.max(end);
+        wrong_total += wrong;
+    }
+    // THEN the bank, its fixes placed by the offset the timing estimator finds in that turn
+    // (0.19–0.21 s), hands over after the second turn and the filter's time-offset state takes the
+    // offset over (measured: nav at 145.8–147.8 s, no confidently wrong epoch, yaw error at the end
+    // ≤ 0.12°; before, the bank's σ stayed above the hand-over's until about 275 s, and in the
+    // mismatch study's cell 2 of 31 flights converged),
+    assert!(worst_nav < 160.0, "{worst_nav}");
+    assert_eq!(wrong_total, 0);
+    assert!(worst_end < 0.2, "{worst_end}");
 }
 
 #[test]

@@ -158,8 +158,8 @@ fn drive_dead_reckons_through_15_s_outages_every_60_s() {
     );
     assert_eq!(o.unscored, 0);
     // Scored before any information from the returning epoch (the returning velocity's time of validity
-    // is 0.125 s before its stamp, inside the window). Measured 7.34 / 19.6 m at the windows' ends,
-    // 7.40 / 19.6 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
+    // is 0.125 s before its stamp, inside the window). Measured 7.29 / 19.4 m at the windows' ends,
+    // 7.35 / 19.4 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
     assert!(o.mean_horizontal_m < 7.8, "mean {} m", o.mean_horizontal_m);
     assert!(o.max_horizontal_m < 20.5, "max {} m", o.max_horizontal_m);
     assert!(o.mean_max_inside_m < 7.8 && o.max_max_inside_m < 20.5);
@@ -432,15 +432,17 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     // 15 s outages every 60 s, scored on the largest horizontal error inside each window before any
     // information from the returning epoch (KF-GINS with its default noise: 13.7 / 33.9 m; tuned on
     // this drive: 10.2 / 25.2 m at the windows' ends). Measured here (mean / max of the largest error
-    // inside, resets, yaw − course median / p95): installer 7.58 / 20.4 m, 0, 0.34° / 1.44°;
-    // datasheet 8.49 / 20.2 m, 0, 0.53° / 1.32°; KF-GINS noise 7.23 / 21.1 m, 0, 0.42° / 1.47°
-    // (before the latency was applied early and in step with the state: 8.88 / 20.5, 9.17 / 20.5,
+    // inside, resets, yaw − course median / p95): installer 7.26 / 20.0 m, 0, 0.32° / 1.27°;
+    // datasheet 8.27 / 20.2 m, 0, 0.56° / 1.33°; KF-GINS noise 7.12 / 21.1 m, 0, 0.42° / 1.37°
+    // (before the latency's cost counted the epochs before τ_v was known: 7.58 / 20.4, 0.34° /
+    // 1.44°; 8.49 / 20.2, 0.53° / 1.32°; 7.23 / 21.1, 0.42° / 1.47°; before the latency was applied
+    // early and in step with the state: 8.88 / 20.5, 9.17 / 20.5,
     // 7.72 / 21.3 m; the installer's yaw − course 0.84° / 2.56°; before this work: 118.6 / 172.2,
     // 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
     let limits = [
-        (8.2, 21.4, 0.42, 1.7),
-        (9.1, 21.2, 0.64, 1.55),
-        (7.9, 22.0, 0.5, 1.75),
+        (7.9, 21.0, 0.4, 1.5),
+        (8.9, 21.2, 0.66, 1.55),
+        (7.8, 22.0, 0.5, 1.6),
     ];
     for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
         let r = run_with(
@@ -683,9 +685,10 @@ fn calibrate_from_the_installer_values_finds_the_drive_s_timing_and_holds_the_ha
         .collect();
     println!("calibrated lever arm {lever:?}");
     assert!(lever.iter().all(|v| v.abs() < 0.1), "{lever:?}");
-    // Measured: largest error inside the 8 windows mean 7.31 m, max 20.15 m (hand-made config
-    // 7.40 / 19.60 m, installer only 7.58 / 20.42 m); yaw − course median 0.36°, p95 0.94°; 0 resets
-    // (before this stop's time-offset changes 7.33 / 20.30 m, 0.35° / 1.01°).
+    // Measured: largest error inside the 8 windows mean 7.21 m, max 19.93 m (hand-made config
+    // 7.35 / 19.39 m, installer only 7.26 / 20.01 m); yaw − course median 0.36°, p95 0.93°; 0 resets
+    // (before the latency's cost counted the epochs before τ_v was known 7.31 / 20.15 m, 0.36° /
+    // 0.94°; before the previous stop's time-offset changes 7.33 / 20.30 m, 0.35° / 1.01°).
     println!(
         "calibrated drive: largest inside mean {:.2} m, max {:.2} m; yaw − course median {:.2}°, p95 {:.2}°; resets {}",
         o.mean_max_inside_m,
@@ -829,7 +832,7 @@ fn post_drive(cfg: &str, dir: &std::path::Path, extra: &[&str]) -> ([f64; 4], f6
 #[test]
 fn post_smooths_the_drive_s_outages_to_decimetres() {
     let dir = tempfile::tempdir().unwrap();
-    // Measured: hand-made config smoothed 0.335 / 0.555 m (forward 7.399 / 19.596 m, identical to
+    // Measured: hand-made config smoothed 0.333 / 0.556 m (forward 7.346 / 19.390 m, identical to
     // `navfuse replay`), 99.3 % of smoothed epochs within 3σ.
     let (f, w3) = post_drive(
         "config/flights/rtklibexplorer-drive-0708.toml",
@@ -838,7 +841,7 @@ fn post_smooths_the_drive_s_outages_to_decimetres() {
     );
     assert!(f[0] < 0.40 && f[1] < 0.65, "{f:?}");
     assert!(
-        (f[2] - 7.399).abs() < 0.01 && (f[3] - 19.596).abs() < 0.01,
+        (f[2] - 7.346).abs() < 0.01 && (f[3] - 19.390).abs() < 0.01,
         "{f:?}"
     );
     assert!(w3 > 98.0, "{w3} % within 3σ");

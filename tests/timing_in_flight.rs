@@ -90,8 +90,10 @@ fn flight(seed: u64, latency_s: f64, rtk: bool, auto_state: bool) -> Outcome {
 #[test]
 fn a_latency_found_on_banked_turns_is_unbiased() {
     // Measured (seeds 1–3, fixes 0.1 s late; the time-offset state switching itself on, the
-    // default): latency −0.1040 / −0.1008 / −0.1019 s; no position fix refused, no divergence;
-    // largest yaw error after 100 s 0.14 / 0.08 / 0.07°. Until the latency applied in flight (at
+    // default): latency −0.1037 / −0.1008 / −0.1017 s; no position fix refused, no divergence;
+    // largest yaw error after 100 s 0.18 / 0.07 / 0.13° (0.14 / 0.08 / 0.07° before the latency's
+    // cost counted the epochs before τ_v was known and the bank's fixes were placed by the offset
+    // while aligning). Until the latency applied in flight (at
     // 77 s, in the first turn) was taken out of the time-offset state, which had found it before the
     // turn (δt ≈ +0.098 s), the fixes were modelled twice as late until the state unlearned it over
     // the next minute: refused 3–6, divergences 0–2, 1.22 / 2.06 / 0.85°, the heading drifting on the
@@ -102,7 +104,7 @@ fn a_latency_found_on_banked_turns_is_unbiased() {
     // refused, 14 divergences, the heading lost (180° off).
     // Per seed: (refused position fixes, divergences, largest yaw error [deg]) allowed, a little above
     // the measured.
-    let limits = [(1, 0, 0.2), (1, 0, 0.12), (1, 0, 0.1)];
+    let limits = [(1, 0, 0.22), (1, 0, 0.1), (1, 0, 0.16)];
     for (seed, (max_refused, max_div, max_yaw)) in (1..=3).zip(limits) {
         let o = flight(seed, 0.1, true, true);
         println!(

@@ -11,9 +11,10 @@
 //!
 //! **IMU latency L.** The vertical angular rate from the gyros is integrated to a yaw ψ_imu(t) on the
 //! IMU's time base: ω projected on the navigation frame's "down" of the levelled or running filter
-//! when the engine has one (exact in a banked turn), before that on the accelerometer's low-passed "up"
-//! (no attitude needed, but in a coordinated turn the specific force tilts with the bank: on simulated
-//! s-turns that projection made the latency 50 ms short at every true latency). The
+//! when the engine has one (the heading bank's tilt while it aligns, exact in a banked turn), before
+//! that on the accelerometer's low-passed "up" (no attitude needed, but in a coordinated turn the
+//! specific force tilts with the bank: on simulated s-turns that projection made the latency 50 ms
+//! short at every true latency, and 90 ms at 1 Hz GNSS). The
 //! course rate of the GNSS velocity over the same epochs, r_i = Δcourse / (t_{i+1} − t_{i−1}) at t_i + τ_v,
 //! is compared with the IMU's yaw change over the same interval shifted by each candidate lag
 //! (−`max_lag_s` … +`max_lag_s` in 5 ms steps): the cost Σ(r − x_L − b)² with a common gyro bias b is
@@ -21,10 +22,15 @@
 //! (the IMU's stamps are late by L when L > 0). The box filter of the central difference is the same on
 //! both sides, so the comparison is exact for any motion. Only epochs faster than `min_speed_mps` enter
 //! (the course is noise when slow). The estimate is used once the turning seen is enough to fix it
-//! (`min_turn_rad2_s2`) and its curvature gives a σ below `max_sigma_s` — or sooner, with a σ up to
+//! (`min_turn_rad2_s`: the variance of the course rate integrated over the epochs' time, so that a turn
+//! counts the same at any GNSS rate) and its curvature gives a σ below `max_sigma_s` — or sooner, with a σ up to
 //! 50 ms, once it lies 4σ from zero: an unknown latency of 0.25 s writes rate × 0.25 s into the heading
 //! in every fast turn (7° at 29 °/s on the drive's first one), so a coarse value early beats a fine one
-//! late. This is the hand procedure of
+//! late. The cost is accumulated with the course rate at the velocity's stamps (shift l + τ_v) and the
+//! latency read off it against the τ_v known at the time, so epochs before τ_v is known count, and a
+//! refined τ_v is not baked into them. The latency is used with τ_v to `max_sigma_s`; read against a
+//! coarser τ_v (σ up to 50 ms, in the latency's σ) it is the offset between the two time bases that
+//! the heading bank needs ([`TimingEstimator::relative_offset`]). This is the hand procedure of
 //! config/flights/rtklibexplorer-drive-0708.toml, run continuously.
 //!
 //! With `course_chord_epochs` = k (`navfuse calibrate`) the course rate comes from chords of the
@@ -55,8 +61,9 @@ pub struct TimingConfig {
     pub max_lag_s: f64,
     /// Epochs slower than this do not enter the latency estimate [m/s].
     pub min_speed_mps: f64,
-    /// Turning needed before the latency is used: Σ (r − r̄)² over the epochs [rad²/s²].
-    pub min_turn_rad2_s2: f64,
+    /// Turning needed before the latency is used: Σ (r − r̄)²·Δt over the epochs, Δt the epoch
+    /// interval [rad²/s] (0.2: 2 s of a 18 °/s turn among straight legs).
+    pub min_turn_rad2_s: f64,
     /// σ below which an estimate is used [s].
     pub max_sigma_s: f64,
     /// Take the course rate from chords of the positions spanning this many epochs instead of the
@@ -76,7 +83,7 @@ impl Default for TimingConfig {
             velocity_offset: true,
             max_lag_s: 0.5,
             min_speed_mps: 3.0,
-            min_turn_rad2_s2: 2.0,
+            min_turn_rad2_s: 0.2,
             max_sigma_s: 0.01,
             course_chord_epochs: 0,
             gated_up: false,
@@ -127,6 +134,7 @@ pub struct TimingEstimator {
     sum_e2: Vec<f64>,
     sum_r: f64,
     sum_r2: f64,
+    sum_w: f64,
     /// Velocity offset regression.
     v_sum_ea: f64,
     v_sum_aa: f64,
@@ -135,6 +143,15 @@ pub struct TimingEstimator {
     origin: Option<(f64, f64, f64)>, // (lat, lon, alt) of the local NED origin
     /// The latency estimate, recomputed when an epoch enters (not at every IMU sample).
     latency: Option<TimeEstimate>,
+    /// … and against a coarse τ_v ([`Self::relative_offset`]).
+    latency_coarse: Option<TimeEstimate>,
+    /// The fitted shift l + τ_v and its σ [s] ([`Self::fit_shift`]).
+    shift_fit: Option<(f64, f64)>,
+    /// Reused buffers of ψ over the lags.
+    scratch_a: Vec<f64>,
+    scratch_b: Vec<f64>,
+    /// The configured velocity time of validity (of the latest fix) [s].
+    configured_tv_s: f64,
 }
 
 impl TimingEstimator {
@@ -153,12 +170,18 @@ impl TimingEstimator {
             sum_e2: vec![0.0; lags],
             sum_r: 0.0,
             sum_r2: 0.0,
+            sum_w: 0.0,
             v_sum_ea: 0.0,
             v_sum_aa: 0.0,
             v_sum_ee: 0.0,
             v_n: 0,
             origin: None,
             latency: None,
+            latency_coarse: None,
+            shift_fit: None,
+            scratch_a: Vec::new(),
+            scratch_b: Vec::new(),
+            configured_tv_s: 0.0,
         }
     }
 
@@ -218,47 +241,62 @@ impl TimingEstimator {
         self.process_waiting(t_s);
     }
 
-    fn psi_at(&self, t: f64) -> Option<f64> {
-        let i = self.psi.partition_point(|(ti, _)| *ti < t);
-        if i == 0 || i >= self.psi.len() {
-            return None;
+    /// ψ at `t0 + k·step` for k = 0..n into `out` (linearly between the samples around each, walking
+    /// the samples once instead of searching for each); false where one falls outside.
+    fn psi_series(&self, t0: f64, step: f64, n: usize, out: &mut Vec<f64>) -> bool {
+        out.clear();
+        let mut i = self.psi.partition_point(|(ti, _)| *ti < t0);
+        for k in 0..n {
+            let t = t0 + k as f64 * step;
+            while i < self.psi.len() && self.psi[i].0 < t {
+                i += 1;
+            }
+            if i == 0 || i >= self.psi.len() {
+                return false;
+            }
+            let (ta, pa) = self.psi[i - 1];
+            let (tb, pb) = self.psi[i];
+            if tb - ta > 0.2 {
+                return false;
+            }
+            out.push(pa + (pb - pa) * (t - ta) / (tb - ta));
         }
-        let (t0, p0) = self.psi[i - 1];
-        let (t1, p1) = self.psi[i];
-        if t1 - t0 > 0.2 {
-            return None;
-        }
-        Some(p0 + (p1 - p0) * (t - t0) / (t1 - t0))
+        true
     }
 
     fn process_waiting(&mut self, t_imu: f64) {
+        let lags = self.sum_e.len();
+        let (mut xa, mut xb) = (
+            std::mem::take(&mut self.scratch_a),
+            std::mem::take(&mut self.scratch_b),
+        );
         while let Some(&(ta, tb, r)) = self.waiting.front() {
             if t_imu < tb + self.cfg.max_lag_s + 0.02 {
                 break;
             }
             self.waiting.pop_front();
             let dt = tb - ta;
-            let mut xs = Vec::with_capacity(self.sum_e.len());
-            for k in 0..self.sum_e.len() {
-                let l = self.lag(k);
-                match (self.psi_at(ta + l), self.psi_at(tb + l)) {
-                    (Some(a), Some(b)) => xs.push((b - a) / dt),
-                    _ => break,
-                }
-            }
-            if xs.len() != self.sum_e.len() {
+            let l0 = self.lag(0);
+            if !(self.psi_series(ta + l0, LAG_STEP_S, lags, &mut xa)
+                && self.psi_series(tb + l0, LAG_STEP_S, lags, &mut xb))
+            {
                 continue;
             }
-            for (k, x) in xs.iter().enumerate() {
-                let e = r - x;
+            for k in 0..lags {
+                let e = r - (xb[k] - xa[k]) / dt;
                 self.sum_e[k] += e;
                 self.sum_e2[k] += e * e;
             }
             self.n += 1;
-            self.sum_r += r;
-            self.sum_r2 += r * r;
-            self.latency = self.compute_latency();
+            // Weighted by the epoch interval (the triple spans two).
+            let w = 0.5 * dt;
+            self.sum_w += w;
+            self.sum_r += w * r;
+            self.sum_r2 += w * r * r;
+            self.shift_fit = self.fit_shift();
+            self.update_latency();
         }
+        (self.scratch_a, self.scratch_b) = (xa, xb);
     }
 
     /// One GNSS fix: stamp (on the GNSS time base), position (lat, lon [rad], height [m]), velocity.
@@ -312,18 +350,18 @@ impl TimingEstimator {
                 self.v_n += 1;
             }
         }
-        // Course rate for the latency, at the velocity's time of validity: the estimated one (the
-        // latency waits for it: a wrong τ_v would enter the latency in full), or the configured one.
-        let tv = if self.cfg.velocity_offset {
-            self.velocity_offset().map(|e| e.value_s)
-        } else {
-            Some(vel_offset_s)
-        };
+        self.configured_tv_s = vel_offset_s;
         if self.cfg.imu_latency && self.cfg.course_chord_epochs > 0 {
             self.push_chord_epoch(t_s, pos_ned);
             return;
         }
-        if let (true, Some(vel_offset_s)) = (self.cfg.imu_latency, tv) {
+        // The course rate enters at the velocity's stamps: the cost at lag l with the course rate
+        // placed at its time of validity t + τ_v is the cost at the shift l + τ_v with it placed at
+        // t, so the latency is that shift less the τ_v known when it is read ([`Self::latency_against`]),
+        // and a τ_v that is refined later is not baked into the epochs that came before.
+        if self.cfg.imu_latency {
+            // τ_v may have moved (its sums changed above).
+            self.update_latency();
             let speed = |v: &Vector3<f64>| v.x.hypot(v.y);
             if speed(&a.v_n) >= self.cfg.min_speed_mps
                 && speed(&m.v_n) >= self.cfg.min_speed_mps
@@ -332,8 +370,7 @@ impl TimingEstimator {
                 let ca = a.v_n.y.atan2(a.v_n.x);
                 let cb = b.v_n.y.atan2(b.v_n.x);
                 let r = super::rotation::wrap_pi(cb - ca) / dt;
-                self.waiting
-                    .push_back((a.t_s + vel_offset_s, b.t_s + vel_offset_s, r));
+                self.waiting.push_back((a.t_s, b.t_s, r));
                 if self.waiting.len() > 64 {
                     self.waiting.pop_front();
                 }
@@ -380,6 +417,11 @@ impl TimingEstimator {
 
     /// The velocity's time of validity relative to its stamp, once determined.
     pub fn velocity_offset(&self) -> Option<TimeEstimate> {
+        self.velocity_offset_within(self.cfg.max_sigma_s)
+    }
+
+    /// The velocity's time of validity if its σ is at most `max_sigma_s`.
+    fn velocity_offset_within(&self, max_sigma_s: f64) -> Option<TimeEstimate> {
         if self.v_n < 20 || self.v_sum_aa <= 0.0 {
             return None;
         }
@@ -387,16 +429,55 @@ impl TimingEstimator {
         let dof = (2 * self.v_n) as f64 - 1.0;
         let resid = (self.v_sum_ee - tau * tau * self.v_sum_aa).max(0.0) / dof;
         let sigma = (resid / self.v_sum_aa).sqrt();
-        (sigma <= self.cfg.max_sigma_s && tau.abs() <= 1.0).then_some(TimeEstimate {
+        (sigma <= max_sigma_s && tau.abs() <= 1.0).then_some(TimeEstimate {
             value_s: tau,
             sigma_s: sigma,
             epochs: self.v_n,
         })
     }
 
+    /// The τ_v the latency is read against: the estimate, as soon as its σ allows an early latency
+    /// (its σ then enters the latency's), or the configured value when τ_v is not estimated.
+    fn velocity_offset_for_latency(&self) -> Option<TimeEstimate> {
+        let known = |value_s| TimeEstimate {
+            value_s,
+            sigma_s: 0.0,
+            epochs: 0,
+        };
+        if self.cfg.course_chord_epochs > 0 {
+            // The chords are positions: no velocity enters.
+            Some(known(0.0))
+        } else if self.cfg.velocity_offset {
+            self.velocity_offset_within(EARLY_MAX_SIGMA_S)
+        } else {
+            Some(known(self.configured_tv_s))
+        }
+    }
+
     /// The IMU's latency (its stamps are late by this much), once determined.
     pub fn imu_latency(&self) -> Option<TimeEstimate> {
         self.latency
+    }
+
+    /// The same offset between the two time bases, read sooner: against a τ_v whose σ is up to
+    /// 50 ms (its σ in the estimate's) instead of `max_sigma_s`, and used under the early rule only.
+    /// At 1 Hz GNSS the central difference spans 2 s, and τ_v reached 12 ms after 240 s of the
+    /// s-turns flight while the offset itself was clear (0.19 ± 0.02 s) after its first turn. For
+    /// the heading bank, which needs the two sensors on one time line but not which one is late.
+    pub fn relative_offset(&self) -> Option<TimeEstimate> {
+        self.latency.or(self.latency_coarse)
+    }
+
+    fn update_latency(&mut self) {
+        let precise = if self.cfg.velocity_offset && self.cfg.course_chord_epochs == 0 {
+            self.velocity_offset()
+        } else {
+            self.velocity_offset_for_latency()
+        };
+        self.latency = precise.and_then(|tv| self.latency_against(&tv));
+        self.latency_coarse = self
+            .velocity_offset_for_latency()
+            .and_then(|tv| self.latency_against(&tv));
     }
 
     /// The latency cost curve: (lag [s], Σ(r − x_L − b)² over the epochs), empty before any epoch.
@@ -413,35 +494,38 @@ impl TimingEstimator {
             .collect()
     }
 
-    fn compute_latency(&self) -> Option<TimeEstimate> {
+    /// The shift l + τ_v that best aligns the course rate at its stamps with the IMU's yaw rate, and
+    /// its σ, once enough turning has been seen (recomputed when an epoch enters).
+    fn fit_shift(&self) -> Option<(f64, f64)> {
         if self.n < 30 {
             return None;
         }
         let n = self.n as f64;
-        let turn = self.sum_r2 - self.sum_r * self.sum_r / n;
-        if turn < self.cfg.min_turn_rad2_s2 {
+        let turn = self.sum_r2 - self.sum_r * self.sum_r / self.sum_w;
+        if turn < self.cfg.min_turn_rad2_s {
             return None;
         }
-        let cost: Vec<f64> = self
-            .sum_e
-            .iter()
-            .zip(&self.sum_e2)
-            .map(|(s, s2)| s2 - s * s / n)
-            .collect();
-        let (k, &c0) = cost.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
-        if k == 0 || k + 1 >= cost.len() {
+        let cost = |k: usize| self.sum_e2[k] - self.sum_e[k] * self.sum_e[k] / n;
+        let k = (0..self.sum_e.len()).min_by(|&a, &b| cost(a).total_cmp(&cost(b)))?;
+        if k == 0 || k + 1 >= self.sum_e.len() {
             return None; // at the edge of the search: not found
         }
-        let (cm, cp) = (cost[k - 1], cost[k + 1]);
+        let (cm, c0, cp) = (cost(k - 1), cost(k), cost(k + 1));
         let curv = (cm - 2.0 * c0 + cp) / (LAG_STEP_S * LAG_STEP_S);
         if curv <= 0.0 {
             return None;
         }
         let off = 0.5 * (cm - cp) / (cm - 2.0 * c0 + cp) * LAG_STEP_S;
-        let lag = self.lag(k) + off;
         // σ² of the minimum of a least-squares cost: 2·σ²_e / curvature, σ²_e = cost / (n − 2).
         let s2 = (c0 / (n - 2.0).max(1.0)).max(0.0);
-        let sigma = (2.0 * s2 / curv).sqrt();
+        Some((self.lag(k) + off, (2.0 * s2 / curv).sqrt()))
+    }
+
+    /// The latency from the fitted shift against `tv` (whose σ adds to the fit's), if usable.
+    fn latency_against(&self, tv: &TimeEstimate) -> Option<TimeEstimate> {
+        let (shift, sigma_fit) = self.shift_fit?;
+        let lag = shift - tv.value_s;
+        let sigma = sigma_fit.hypot(tv.sigma_s);
         // Precise enough; or, sooner, clearly not zero: a latency of 0.25 ± 0.03 s applied is far
         // better than 0.25 s not applied, whose error a fast turn writes into the heading (rate × the
         // latency) and the straight after it cannot take out.
@@ -466,6 +550,21 @@ mod tests {
     }
 
     fn drive_with(cfg: TimingConfig, rate: f64, tau_v: f64, lat: f64) -> TimingEstimator {
+        drive_noisy(cfg, rate, tau_v, lat, 0.0)
+    }
+
+    /// As [`drive_with`], the positions with white noise of `pos_sigma_m` per horizontal axis.
+    fn drive_noisy(
+        cfg: TimingConfig,
+        rate: f64,
+        tau_v: f64,
+        lat: f64,
+        pos_sigma_m: f64,
+    ) -> TimingEstimator {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let noise = Normal::new(0.0, 1.0).unwrap();
         let mut e = TimingEstimator::new(cfg);
         let psi = |t: f64| 0.6 * (0.3 * t).sin() + 0.3 * (0.71 * t).sin();
         let rate_of = |t: f64| 0.18 * (0.3 * t).cos() + 0.213 * (0.71 * t).cos();
@@ -483,8 +582,8 @@ mod tests {
             let w = Vector3::new(0.0, 0.0, rate_of(t + 0.5 * dt_imu));
             e.push_imu(t + dt_imu + lat, dt_imu, &w, &Vector3::new(0.0, 0.0, -9.81));
             if t >= next_gnss - 1e-9 {
-                let lat_rad = p.x / r_e;
-                let lon_rad = p.y / r_e;
+                let lat_rad = (p.x + pos_sigma_m * noise.sample(&mut rng)) / r_e;
+                let lon_rad = (p.y + pos_sigma_m * noise.sample(&mut rng)) / r_e;
                 e.push_gnss(t, Some((lat_rad, lon_rad, 0.0)), Some(&v(t + tau_v)), 0.0);
                 next_gnss += 1.0 / rate;
             }
@@ -536,6 +635,27 @@ mod tests {
                 assert!((l.value_s - lat).abs() < tol, "{rate} Hz: {l:?} vs {lat}");
             }
         }
+    }
+
+    #[test]
+    fn the_offset_between_the_time_bases_is_read_before_the_velocity_offset_is_precise() {
+        // 1 Hz GNSS with 0.5 m of position noise: τ_v, from central differences over 2 s, stays
+        // above the 10 ms the latency waits for, but the offset between the two time bases (the
+        // heading bank's need) is clear against the coarse τ_v, whose σ it carries (measured after
+        // 300 s: τ_v +12.5 ± 11.9 ms; offset −0.2125 ± 0.0119 s, its error τ_v's). The old rule —
+        // waiting for τ_v — gave none.
+        let e = drive_noisy(TimingConfig::default(), 1.0, 0.0, -0.2, 0.5);
+        let tv = e.velocity_offset_within(1.0).expect("τ_v fitted");
+        println!(
+            "τ_v {tv:?}; latency {:?}; offset {:?}",
+            e.imu_latency(),
+            e.relative_offset()
+        );
+        assert!(tv.sigma_s > e.cfg.max_sigma_s, "{tv:?}");
+        assert!(e.imu_latency().is_none());
+        let o = e.relative_offset().expect("offset found");
+        assert!((o.value_s + 0.2).abs() < 2.0 * o.sigma_s, "{o:?}");
+        assert!(o.sigma_s >= tv.sigma_s && o.sigma_s < 0.015, "{o:?}");
     }
 
     #[test]

@@ -216,6 +216,15 @@ impl Aligner {
         }
     }
 
+    /// The attitude the aligner holds (the bank's composite, with its best hypothesis' tilt): its
+    /// tilt is good before its heading is.
+    pub fn attitude(&self) -> UnitQuaternion<f64> {
+        match &self.state {
+            State::Gsf { bank, .. } => bank.attitude().0,
+            State::SinCos { q_nb, filter } => filter.as_ref().map_or(*q_nb, |f| f.nav_ned().q_nb),
+        }
+    }
+
     /// The white noise measured on the IMU stream (see [`GsfBank::set_noise_floor`]).
     pub fn set_noise_floor(&mut self, q_accel_h: f64, q_gyro: f64) {
         if let State::Gsf { bank, .. } = &mut self.state {

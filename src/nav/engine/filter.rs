@@ -94,6 +94,9 @@ impl Filter {
     pub fn set_calibration_sigma(&mut self, time_offset_s: f64, lever_m: f64) {
         with_filter!(self, f => f.set_calibration_sigma(time_offset_s, lever_m))
     }
+    pub fn add_time_offset(&mut self, ds: f64) {
+        with_filter!(self, f => f.add_time_offset(ds))
+    }
     pub fn set_time_offset_sigma(&mut self, s: f64) {
         with_filter!(self, f => f.set_time_offset_sigma(s))
     }

@@ -109,6 +109,12 @@ pub struct Engine {
     latency_s: f64,
     /// The time-offset state is estimating (configured so, or switched on by the speed).
     time_offset_on: bool,
+    /// A further shift of the fixes onto the IMU's time line that leaves the solution's time alone
+    /// [s]: while the bank aligns, the offset between the two time bases as soon as it is clear
+    /// ([`TimingEstimator::relative_offset`]: at 1 Hz GNSS with 0.2 s of untold latency the bank
+    /// otherwise never reached its hand-over σ in 29 of 31 s-turns flights). Settled at the first
+    /// sample after the hand-over ([`Self::settle_gnss_shift`]); 0 from then on.
+    gnss_shift_s: f64,
 }
 
 const PENDING_MAX: usize = 64;
@@ -156,6 +162,7 @@ impl Engine {
             timing: TimingEstimator::new(cfg.timing),
             latency_s: 0.0,
             time_offset_on: cfg.calib.time_offset,
+            gnss_shift_s: 0.0,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -327,7 +334,8 @@ impl Engine {
         let down_b = match &self.phase {
             Phase::Running(f) => Some(f.nav().q_nb.inverse() * Vector3::z()),
             Phase::Heading { q_nb, .. } => Some(q_nb.inverse() * Vector3::z()),
-            Phase::Levelling(_) | Phase::Aligning(_) => None,
+            Phase::Aligning(a) => Some(a.attitude().inverse() * Vector3::z()),
+            Phase::Levelling(_) => None,
         };
         self.timing.push_imu_with_down(
             raw.t_s,
@@ -338,7 +346,8 @@ impl Engine {
         );
         if let Some(e) = self.timing.imu_latency() {
             // At most a fifth of the sample interval per sample: the solution's times stay increasing.
-            let step = (e.value_s - self.latency_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
+            let step = (e.value_s - self.latency_s - self.gnss_shift_s)
+                .clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
             match &mut self.phase {
                 // The fixes from now on land `step` later on the IMU's time base: the time-offset
                 // state gives up what of it it had found, the running state moves back by the rest.
@@ -354,10 +363,21 @@ impl Engine {
                         *t += step;
                     }
                 }
-                // The bank's own states are not moved: the latency waits for the hand-over.
+                // The bank's own states are not moved: the latency waits for the hand-over
+                // (the bank's fixes are placed by `gnss_shift_s` meanwhile).
                 Phase::Aligning(_) => {}
                 Phase::Levelling(_) | Phase::Heading { .. } => self.latency_s += step,
             }
+        }
+        if let (Phase::Aligning(_), Some(e)) = (&self.phase, self.timing.relative_offset()) {
+            let step = (e.value_s - self.latency_s - self.gnss_shift_s)
+                .clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
+            self.shift_gnss(step);
+        } else if self.gnss_shift_s != 0.0 && matches!(self.phase, Phase::Running(_)) {
+            // The first sample after the hand-over, between fixes (none is being applied at its
+            // shifted time).
+            self.maybe_start_time_offset();
+            self.settle_gnss_shift();
         }
         self.stats.imu_samples += 1;
         if self.vib.push(inc.dt_s, &raw.omega_b(), &raw.f_b()) {
@@ -365,6 +385,37 @@ impl Engine {
         }
         self.still.push(&inc);
         self.push_imu_timeline(inc, raw)
+    }
+
+    /// Moves the fixes `step` [s] later onto the IMU's time line (those queued too) without moving
+    /// the solution's time.
+    fn shift_gnss(&mut self, step: f64) {
+        self.gnss_shift_s += step;
+        for p in self.pending.iter_mut() {
+            p.t_s += step;
+        }
+        if let Some(t) = self.last_gnss_t.as_mut() {
+            *t += step;
+        }
+    }
+
+    /// After the hand-over the shift the bank's fixes were placed by leaves the fixes' mapping. With the
+    /// time-offset state on, that state takes it over (a fix applied `s` later describes, unshifted,
+    /// a time `s` earlier than where it is applied: the time base stays the IMU's, as that state's).
+    /// Without it the running state moves along its own motion by what the fixes move (as when the
+    /// latency changes), and the latency estimate, once determined, applies it on the GNSS's time
+    /// base as before.
+    fn settle_gnss_shift(&mut self) {
+        let s = self.gnss_shift_s;
+        let Phase::Running(f) = &mut self.phase else {
+            return;
+        };
+        if self.time_offset_on {
+            f.add_time_offset(-s);
+        } else {
+            f.retard(-s);
+        }
+        self.shift_gnss(-s);
     }
 
     /// Switches the time-offset state on once the filter moves at the configured speed on an

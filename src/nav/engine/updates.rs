@@ -22,7 +22,7 @@ impl Engine {
         }
         // Onto the IMU's time line.
         let fix = &GnssFix {
-            t_s: raw_fix.t_s + self.latency_s,
+            t_s: raw_fix.t_s + self.latency_s + self.gnss_shift_s,
             ..*raw_fix
         };
         // A fix stamped far ahead of the IMU is a bad receiver time: refusing it keeps it from

@@ -430,6 +430,15 @@ impl<const N: usize> Eskf<N> {
         self.apply_floors();
     }
 
+    /// Moves `ds` [s] into the time-offset state's estimate (no-op without the calibration block):
+    /// the fixes will be applied `ds` earlier on the IMU's time line, so that they are `ds` later
+    /// than where they are applied.
+    pub fn add_time_offset(&mut self, ds: f64) {
+        if Self::HAS_CAL && ds.is_finite() {
+            self.err.gnss_dt_s += ds;
+        }
+    }
+
     /// Starts the time-offset state (no-op without the calibration block): 1-σ `s` [s], uncorrelated
     /// with the rest; the lever-arm states keep what they have.
     pub fn set_time_offset_sigma(&mut self, s: f64) {
