@@ -147,9 +147,11 @@ pub struct TimingEstimator {
     latency_coarse: Option<TimeEstimate>,
     /// The fitted shift l + τ_v and its σ [s] ([`Self::fit_shift`]).
     shift_fit: Option<(f64, f64)>,
-    /// Reused buffers of ψ over the lags.
-    scratch_a: Vec<f64>,
-    scratch_b: Vec<f64>,
+    /// ψ over the lags at the latest triples' later epochs (time, series): a triple's earlier epoch
+    /// is the later one of the triple two epochs before, so each series is walked once.
+    series: VecDeque<(f64, Vec<f64>)>,
+    /// A reused buffer for the earlier epoch's series.
+    scratch: Vec<f64>,
     /// The configured velocity time of validity (of the latest fix) [s].
     configured_tv_s: f64,
 }
@@ -179,8 +181,8 @@ impl TimingEstimator {
             latency: None,
             latency_coarse: None,
             shift_fit: None,
-            scratch_a: Vec::new(),
-            scratch_b: Vec::new(),
+            series: VecDeque::new(),
+            scratch: Vec::new(),
             configured_tv_s: 0.0,
         }
     }
@@ -266,10 +268,7 @@ impl TimingEstimator {
 
     fn process_waiting(&mut self, t_imu: f64) {
         let lags = self.sum_e.len();
-        let (mut xa, mut xb) = (
-            std::mem::take(&mut self.scratch_a),
-            std::mem::take(&mut self.scratch_b),
-        );
+        let mut xa = std::mem::take(&mut self.scratch);
         while let Some(&(ta, tb, r)) = self.waiting.front() {
             if t_imu < tb + self.cfg.max_lag_s + 0.02 {
                 break;
@@ -277,9 +276,23 @@ impl TimingEstimator {
             self.waiting.pop_front();
             let dt = tb - ta;
             let l0 = self.lag(0);
-            if !(self.psi_series(ta + l0, LAG_STEP_S, lags, &mut xa)
-                && self.psi_series(tb + l0, LAG_STEP_S, lags, &mut xb))
-            {
+            let have_a = match self.series.iter().find(|(t, _)| *t == ta) {
+                Some((_, x)) => {
+                    xa.clear();
+                    xa.extend_from_slice(x);
+                    true
+                }
+                None => self.psi_series(ta + l0, LAG_STEP_S, lags, &mut xa),
+            };
+            if !have_a {
+                continue;
+            }
+            let mut xb = if self.series.len() >= 3 {
+                self.series.pop_front().map(|(_, x)| x).unwrap_or_default()
+            } else {
+                Vec::with_capacity(lags)
+            };
+            if !self.psi_series(tb + l0, LAG_STEP_S, lags, &mut xb) {
                 continue;
             }
             for k in 0..lags {
@@ -293,10 +306,11 @@ impl TimingEstimator {
             self.sum_w += w;
             self.sum_r += w * r;
             self.sum_r2 += w * r * r;
+            self.series.push_back((tb, xb));
             self.shift_fit = self.fit_shift();
             self.update_latency();
         }
-        (self.scratch_a, self.scratch_b) = (xa, xb);
+        self.scratch = xa;
     }
 
     /// One GNSS fix: stamp (on the GNSS time base), position (lat, lon [rad], height [m]), velocity.
