@@ -207,11 +207,11 @@ fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
     // THEN the bank, its fixes placed by the offset the timing estimator finds in that turn
     // (0.19–0.21 s), hands over after the second turn and the filter's time-offset state takes the
     // offset over (measured: nav at 145.8–147.8 s, no confidently wrong epoch, yaw error at the end
-    // ≤ 0.12°; before, the bank's σ stayed above the hand-over's until about 275 s, and in the
-    // mismatch study's cell 2 of 31 flights converged),
+    // ≤ 0.12°; before, in the mismatch study's cell only 2 of 31 flights converged, and the one
+    // traced, seed 1, stayed aligning until 275 s),
     assert!(worst_nav < 160.0, "{worst_nav}");
     assert_eq!(wrong_total, 0);
-    assert!(worst_end < 0.2, "{worst_end}");
+    assert!(worst_end < 0.16, "{worst_end}");
 }
 
 #[test]

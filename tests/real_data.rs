@@ -440,9 +440,9 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     // 7.72 / 21.3 m; the installer's yaw − course 0.84° / 2.56°; before this work: 118.6 / 172.2,
     // 128.9 / 184.2, 100.5 / 164.9 m with 62–71 resets).
     let limits = [
-        (7.9, 21.0, 0.4, 1.5),
-        (8.9, 21.2, 0.66, 1.55),
-        (7.8, 22.0, 0.5, 1.6),
+        (7.6, 20.5, 0.37, 1.4),
+        (8.6, 20.6, 0.62, 1.45),
+        (7.5, 21.5, 0.48, 1.5),
     ];
     for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
         let r = run_with(

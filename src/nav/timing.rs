@@ -450,9 +450,9 @@ impl TimingEstimator {
         })
     }
 
-    /// The τ_v the latency is read against: the estimate, as soon as its σ allows an early latency
-    /// (its σ then enters the latency's), or the configured value when τ_v is not estimated.
-    fn velocity_offset_for_latency(&self) -> Option<TimeEstimate> {
+    /// The τ_v the latency is read against: the estimate once its σ is at most `max_sigma_s` (its σ
+    /// then enters the latency's), or the configured value when τ_v is not estimated.
+    fn velocity_offset_for_latency(&self, max_sigma_s: f64) -> Option<TimeEstimate> {
         let known = |value_s| TimeEstimate {
             value_s,
             sigma_s: 0.0,
@@ -462,7 +462,7 @@ impl TimingEstimator {
             // The chords are positions: no velocity enters.
             Some(known(0.0))
         } else if self.cfg.velocity_offset {
-            self.velocity_offset_within(EARLY_MAX_SIGMA_S)
+            self.velocity_offset_within(max_sigma_s)
         } else {
             Some(known(self.configured_tv_s))
         }
@@ -483,15 +483,11 @@ impl TimingEstimator {
     }
 
     fn update_latency(&mut self) {
-        let precise = if self.cfg.velocity_offset && self.cfg.course_chord_epochs == 0 {
-            self.velocity_offset()
-        } else {
-            self.velocity_offset_for_latency()
+        let read = |max_sigma_s| {
+            self.velocity_offset_for_latency(max_sigma_s)
+                .and_then(|tv| self.latency_against(&tv))
         };
-        self.latency = precise.and_then(|tv| self.latency_against(&tv));
-        self.latency_coarse = self
-            .velocity_offset_for_latency()
-            .and_then(|tv| self.latency_against(&tv));
+        (self.latency, self.latency_coarse) = (read(self.cfg.max_sigma_s), read(EARLY_MAX_SIGMA_S));
     }
 
     /// The latency cost curve: (lag [s], Σ(r − x_L − b)² over the epochs), empty before any epoch.

@@ -111,8 +111,8 @@ pub struct Engine {
     time_offset_on: bool,
     /// A further shift of the fixes onto the IMU's time line that leaves the solution's time alone
     /// [s]: while the bank aligns, the offset between the two time bases as soon as it is clear
-    /// ([`TimingEstimator::relative_offset`]: at 1 Hz GNSS with 0.2 s of untold latency the bank
-    /// otherwise never reached its hand-over σ in 29 of 31 s-turns flights). Settled at the first
+    /// ([`TimingEstimator::relative_offset`]: at 1 Hz GNSS with 0.2 s of untold latency only 2 of 31
+    /// s-turns flights converged otherwise; the one traced stayed aligning until 275 s). Settled at the first
     /// sample after the hand-over ([`Self::settle_gnss_shift`]); 0 from then on.
     gnss_shift_s: f64,
 }
