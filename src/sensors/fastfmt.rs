@@ -21,54 +21,67 @@ pub fn push_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
         out.extend_from_slice(s.as_bytes());
         return;
     }
-    // −0.0 and values that round to zero keep `std`'s sign: "-0.000" for negative ones.
-    if x.is_sign_negative() {
-        out.push(b'-');
-    }
     // |scaled| rounded half away from zero without a libm call: below 2^53 the truncation is exact
     // and so is the fraction a − t (Sterbenz), so this is `round` to the bit.
     let a = scaled.abs();
     let t = a as u64;
-    let v = t + u64::from(a - t as f64 >= 0.5);
-    // Right to left into one buffer, two digits per division (the table holds "00" … "99"):
-    // exactly d fraction digits, the point, then the integer part (at least one digit).
-    let mut buf = [0u8; 32];
-    let mut i = buf.len();
-    let (mut int, mut frac) = (v / POW10_U[d], v % POW10_U[d]);
+    let mut v = t + u64::from(a - t as f64 >= 0.5);
+    // The length first (sign, integer digits — at least one —, point, d fraction digits), so that
+    // the digits go straight to their place in a fixed buffer, right to left, two per division by
+    // a constant (the table holds "00" … "99"); the buffer is appended whole and the tail cut: a
+    // fixed-size copy instead of a memcpy call per number.
+    // −0.0 and values that round to zero keep `std`'s sign: "-0.000" for negative ones.
+    let neg = x.is_sign_negative();
+    let mut int_digits = 1;
+    while d + int_digits < POW10_U.len() && v >= POW10_U[d + int_digits] {
+        int_digits += 1;
+    }
+    let len = usize::from(neg) + int_digits + usize::from(d > 0) + d;
+    let mut buf = [b'0'; 32];
+    if neg {
+        buf[0] = b'-';
+    }
+    let mut i = len;
     let mut k = d;
     while k >= 2 {
-        let r = (frac % 100) as usize * 2;
-        frac /= 100;
+        let r = (v % 100) as usize * 2;
+        v /= 100;
         i -= 2;
         buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
         k -= 2;
     }
     if k == 1 {
         i -= 1;
-        buf[i] = b'0' + frac as u8;
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
     }
     if d > 0 {
         i -= 1;
         buf[i] = b'.';
     }
-    while int >= 100 {
-        let r = (int % 100) as usize * 2;
-        int /= 100;
+    while v >= 100 {
+        let r = (v % 100) as usize * 2;
+        v /= 100;
         i -= 2;
         buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
     }
-    if int >= 10 {
-        let r = int as usize * 2;
+    if v >= 10 {
+        let r = v as usize * 2;
         i -= 2;
         buf[i..i + 2].copy_from_slice(&DIGIT_PAIRS[r..r + 2]);
     } else {
         i -= 1;
-        buf[i] = b'0' + int as u8;
+        buf[i] = b'0' + v as u8;
     }
-    out.extend_from_slice(&buf[i..]);
+    debug_assert_eq!(i, usize::from(neg));
+    let at = out.len();
+    out.extend_from_slice(&buf);
+    out.truncate(at + len);
 }
 
-const POW10_U: [u64; 13] = [
+/// 10^k for k = 0 … 16 (the integer digits' thresholds go one past the largest scaled value,
+/// 9·10^15).
+const POW10_U: [u64; 17] = [
     1,
     10,
     100,
@@ -82,6 +95,10 @@ const POW10_U: [u64; 13] = [
     10_000_000_000,
     100_000_000_000,
     1_000_000_000_000,
+    10_000_000_000_000,
+    100_000_000_000_000,
+    1_000_000_000_000_000,
+    10_000_000_000_000_000,
 ];
 
 const DIGIT_PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819\
@@ -112,6 +129,12 @@ mod tests {
             (243258.499, 6),
             (40.0966268, 10),
             (-105.1474483, 10),
+            // The largest magnitudes formatted here (scaled just below 9·10^15: 16 digits).
+            (8.99e12, 3),
+            (-123456.0, 10),
+            (999999.9999999, 9),
+            (9.5, 0),
+            (0.05, 1),
             (1e300, 3),
             (f64::NAN, 3),
             (f64::INFINITY, 2),
