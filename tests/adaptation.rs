@@ -181,37 +181,43 @@ fn one_hz_gnss_aligns_an_unknown_heading() {
 
 #[test]
 fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
-    // GIVEN GNSS at 1 Hz whose stamps are 0.2 s late (not told), the heading unknown: in the first
-    // turn the late velocities turn 6.6° behind the IMU, more than the bank's hand-over σ,
+    // GIVEN GNSS at 1 Hz whose stamps are 0.1 or 0.2 s late (not told), the heading unknown: in the
+    // first turn the late velocities turn 3.3 or 6.6° behind the IMU, more than the bank's hand-over σ,
     let mut sc = Scenario::builtin("s-turns").unwrap();
     sc.gnss.rate_hz = 1.0;
-    sc.gnss.latency_s = 0.2;
-    let traj = sc.trajectory().unwrap();
-    let truth = truth_records(&traj);
-    let t0 = traj.truth[0].t_s;
-    let (mut worst_nav, mut worst_end, mut wrong_total) = (0.0f64, 0.0f64, 0);
-    for seed in 1..=6 {
-        let (sols, _) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), seed);
-        let t_nav = sols
-            .iter()
-            .find(|s| s.mode == Mode::Nav)
-            .map_or(f64::INFINITY, |s| s.t_s - t0);
-        let (wrong, end) = heading_honesty(&sols, &truth);
-        println!(
-            "seed {seed}: nav at {t_nav:.1} s, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°"
-        );
-        worst_nav = worst_nav.max(t_nav);
-        worst_end = worst_end.max(end);
-        wrong_total += wrong;
+    for (latency_s, nav_limit_s, end_limit_deg) in [(0.1, 97.0, 0.18), (0.2, 150.0, 0.15)] {
+        sc.gnss.latency_s = latency_s;
+        let traj = sc.trajectory().unwrap();
+        let truth = truth_records(&traj);
+        let t0 = traj.truth[0].t_s;
+        let (mut worst_nav, mut worst_end, mut wrong_total) = (0.0f64, 0.0f64, 0);
+        for seed in 1..=6 {
+            let (sols, sum) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), seed);
+            let t_nav = sols
+                .iter()
+                .find(|s| s.mode == Mode::Nav)
+                .map_or(f64::INFINITY, |s| s.t_s - t0);
+            let (wrong, end) = heading_honesty(&sols, &truth);
+            println!(
+                "{latency_s} s late, seed {seed}: nav at {t_nav:.1} s, bank replays {}, {wrong} confidently wrong epochs, yaw error at the end {end:.2}°",
+                sum.engine.bank_replays
+            );
+            // AND the bank is run again over its record once the offset is known, once.
+            assert_eq!(sum.engine.bank_replays, 1, "{latency_s} s, seed {seed}");
+            worst_nav = worst_nav.max(t_nav);
+            worst_end = worst_end.max(end);
+            wrong_total += wrong;
+        }
+        // THEN the bank, run again over its record with its fixes placed by the offset the timing
+        // estimator finds in that turn, hands over after it at 0.1 s and after the second turn at
+        // 0.2 s, and the filter's time-offset state takes the offset over (measured: nav at
+        // 86.9–93.9 s, yaw error at the end ≤ 0.15° at 0.1 s; 144.8–145.8 s, ≤ 0.12° at 0.2 s; no
+        // confidently wrong epoch; before the replay nav at 145.0–146.9 s for five of the six 0.1 s
+        // seeds, 92.9 s for the sixth, and 145.8–147.8 s at 0.2 s),
+        assert!(worst_nav < nav_limit_s, "{latency_s} s: {worst_nav}");
+        assert_eq!(wrong_total, 0, "{latency_s} s");
+        assert!(worst_end < end_limit_deg, "{latency_s} s: {worst_end}");
     }
-    // THEN the bank, its fixes placed by the offset the timing estimator finds in that turn
-    // (0.19–0.21 s), hands over after the second turn and the filter's time-offset state takes the
-    // offset over (measured: nav at 145.8–147.8 s, no confidently wrong epoch, yaw error at the end
-    // ≤ 0.12°; before, in the mismatch study's cell only 2 of 31 flights converged, and the one
-    // traced, seed 1, stayed aligning until 275 s),
-    assert!(worst_nav < 160.0, "{worst_nav}");
-    assert_eq!(wrong_total, 0);
-    assert!(worst_end < 0.16, "{worst_end}");
 }
 
 #[test]

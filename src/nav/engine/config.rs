@@ -373,6 +373,9 @@ pub struct EngineStats {
     pub divergences: u64,
     /// Starts without a stationary period.
     pub motion_starts: u64,
+    /// Times the heading bank was run again with its fixes placed by the offset between the time
+    /// bases (`engine/bank_log.rs`).
+    pub bank_replays: u64,
     /// Updates before which the covariance was faded (the filter was overconfident), and the largest
     /// fading factor.
     pub fadings: u64,

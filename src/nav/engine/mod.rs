@@ -15,6 +15,7 @@
 //! type), `level.rs` (stationarity and levelling), `updates.rs` (GNSS and zero-velocity updates,
 //! adaptation, divergence); this file the time line, initialization and the mode.
 
+mod bank_log;
 mod config;
 mod filter;
 mod level;
@@ -115,7 +116,16 @@ pub struct Engine {
     /// s-turns flights converged otherwise; the one traced stayed aligning until 275 s). Settled at the first
     /// sample after the hand-over ([`Self::settle_gnss_shift`]); 0 from then on.
     gnss_shift_s: f64,
+    /// What the bank was fed since it started, until the offset between the time bases is known
+    /// ([`bank_log`]): then it is run again with the fixes placed by the offset, once.
+    bank_log: Option<bank_log::BankLog>,
 }
+
+/// The bank is run again when the offset moves its fixes by more than this [s] …
+const BANK_REPLAY_MIN_S: f64 = 0.02;
+/// … and is known to this σ [s] (the replay is done once: 30 ms is 1° of course in a 33 °/s turn;
+/// the coarse offset's first value may be 50 ms uncertain).
+const BANK_REPLAY_MAX_SIGMA_S: f64 = 0.03;
 
 const PENDING_MAX: usize = 64;
 /// The time-offset state does not switch itself on above this velocity random walk (the spec's or
@@ -163,6 +173,7 @@ impl Engine {
             latency_s: 0.0,
             time_offset_on: cfg.calib.time_offset,
             gnss_shift_s: 0.0,
+            bank_log: None,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -370,8 +381,13 @@ impl Engine {
             }
         }
         if let (Phase::Aligning(_), Some(e)) = (&self.phase, self.timing.relative_offset()) {
-            let step = (e.value_s - self.latency_s - self.gnss_shift_s)
-                .clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
+            let target = e.value_s - self.latency_s;
+            if (target - self.gnss_shift_s).abs() > BANK_REPLAY_MIN_S
+                && e.sigma_s <= BANK_REPLAY_MAX_SIGMA_S
+            {
+                self.replay_bank(target);
+            }
+            let step = (target - self.gnss_shift_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
             self.shift_gnss(step);
         } else if self.gnss_shift_s != 0.0 && matches!(self.phase, Phase::Running(_)) {
             // The first sample after the hand-over, between fixes (none is being applied at its
@@ -397,6 +413,25 @@ impl Engine {
         if let Some(t) = self.last_gnss_t.as_mut() {
             *t += step;
         }
+    }
+
+    /// Runs the bank again over its record with the fixes placed by `shift_s` (once: the record is
+    /// dropped), and moves the fixes still to come by as much.
+    fn replay_bank(&mut self, shift_s: f64) {
+        let Some(log) = self.bank_log.take() else {
+            return;
+        };
+        let (a, later) = log.replay(shift_s);
+        self.phase = Phase::Aligning(a);
+        self.shift_gnss(shift_s - self.gnss_shift_s);
+        for f in later.into_iter().rev() {
+            self.pending.push_front(f);
+        }
+        // Fixes placed by different shifts meet here: kept in time order (stable).
+        self.pending
+            .make_contiguous()
+            .sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        self.stats.bank_replays += 1;
     }
 
     /// After the hand-over the shift the bank's fixes were placed by leaves the fixes' mapping. With the
@@ -649,6 +684,13 @@ impl Engine {
                         }
                         _ => Phase::Heading { q_nb: q, bg_b: bg },
                     };
+                    // Recorded for a replay only where the latency is being estimated.
+                    self.bank_log = match &self.phase {
+                        Phase::Aligning(a) if self.cfg.timing.imu_latency => {
+                            Some(bank_log::BankLog::new(a))
+                        }
+                        _ => None,
+                    };
                 }
             }
             Phase::Heading { q_nb, bg_b, .. } => {
@@ -669,8 +711,14 @@ impl Engine {
                 }
             }
             Phase::Aligning(a) => {
-                if let Some((qa, qg)) = bank_noise_floor(&self.vib) {
+                let floor = bank_noise_floor(&self.vib);
+                if let Some((qa, qg)) = floor {
                     a.set_noise_floor(qa, qg);
+                }
+                if let Some(log) = self.bank_log.as_mut() {
+                    if !log.push_imu(inc, floor) {
+                        self.bank_log = None;
+                    }
                 }
                 a.predict(inc)
             }

@@ -196,9 +196,13 @@ impl Engine {
         let mut done: Vec<UpdateReport> = Vec::new();
         self.maybe_start_time_offset();
         if let Phase::Aligning(a) = &mut self.phase {
+            if let Some(log) = self.bank_log.as_mut() {
+                log.push_fix(&fix, &std_p, &std_v, self.gnss_shift_s);
+            }
             let (reps, handover) = a.on_fix(&fix, &std_p, &std_v);
             done.extend(reps);
             if let Some(h) = handover {
+                self.bank_log = None;
                 let filter = self.start_from(h);
                 let old = std::mem::replace(&mut self.phase, Phase::Running(filter));
                 if let Phase::Aligning(a) = old {
