@@ -12,7 +12,7 @@
 //! deterministic as the first pass and costs one pass over the record; the record is bounded
 //! ([`MAX_EVENTS`]: beyond it the bank simply keeps going without a replay).
 
-use super::T_EPS;
+use super::{T_EPS, before_fix};
 use crate::nav::align::aligner::Aligner;
 use crate::nav::gnss::GnssFix;
 use crate::nav::mech::ImuIncrement;
@@ -108,14 +108,8 @@ impl BankLog {
                     break;
                 }
                 let (fix, std_p, std_v) = next.next().expect("peeked");
-                let t0 = inc.t_s - inc.dt_s;
-                if fix.t_s > t0 + T_EPS && fix.t_s < inc.t_s - T_EPS {
-                    let (x, y) = inc.split_at(fix.t_s);
-                    a.predict(&x);
-                    inc = y;
-                } else if fix.t_s >= inc.t_s - T_EPS {
-                    a.predict(&inc);
-                    inc.dt_s = 0.0;
+                if let Some(before) = before_fix(&mut inc, fix.t_s) {
+                    a.predict(&before);
                 }
                 let _ = a.on_fix(&fix, &std_p, &std_v);
             }
@@ -172,15 +166,9 @@ mod tests {
         for raw in imu.iter().take_while(|i| i.t_s < t0.t_s + 100.0) {
             let mut inc = *raw;
             while let Some(f) = fixes.next_if(|f| f.t_s <= inc.t_s + T_EPS) {
-                if f.t_s > inc.t_s - inc.dt_s + T_EPS && f.t_s < inc.t_s - T_EPS {
-                    let (x, y) = inc.split_at(f.t_s);
-                    assert!(log.push_imu(&x, None));
-                    a.predict(&x);
-                    inc = y;
-                } else if f.t_s >= inc.t_s - T_EPS {
-                    assert!(log.push_imu(&inc, None));
-                    a.predict(&inc);
-                    inc.dt_s = 0.0;
+                if let Some(before) = before_fix(&mut inc, f.t_s) {
+                    assert!(log.push_imu(&before, None));
+                    a.predict(&before);
                 }
                 log.push_fix(f, &sp, &sv, 0.0);
                 let _ = a.on_fix(f, &sp, &sv);

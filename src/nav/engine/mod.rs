@@ -13,12 +13,16 @@
 //!
 //! Files: `config.rs` (settings, solution, counters), `filter.rs` (the 15/21-state filter behind one
 //! type), `level.rs` (stationarity and levelling), `updates.rs` (GNSS and zero-velocity updates,
-//! adaptation, divergence); this file the time line, initialization and the mode.
+//! adaptation, divergence), `time_bases.rs` (the IMU latency and the GNSS–IMU offset followed),
+//! `bank_log.rs` (the heading bank's record and replay), `solution.rs` (the published solution);
+//! this file the time line, initialization and the mode.
 
 mod bank_log;
 mod config;
 mod filter;
 mod level;
+mod solution;
+mod time_bases;
 mod updates;
 
 pub use config::*;
@@ -342,149 +346,13 @@ impl Engine {
         if let Some(gap) = long_gap {
             self.after_long_gap(gap);
         }
-        let down_b = match &self.phase {
-            Phase::Running(f) => Some(f.nav().q_nb.inverse() * Vector3::z()),
-            Phase::Heading { q_nb, .. } => Some(q_nb.inverse() * Vector3::z()),
-            Phase::Aligning(a) => Some(a.attitude().inverse() * Vector3::z()),
-            Phase::Levelling(_) => None,
-        };
-        self.timing.push_imu_with_down(
-            raw.t_s,
-            inc.dt_s,
-            &raw.omega_b(),
-            &raw.f_b(),
-            down_b.as_ref(),
-        );
-        if let Some(e) = self.timing.imu_latency() {
-            // At most a fifth of the sample interval per sample: the solution's times stay increasing.
-            let step = (e.value_s - self.latency_s - self.gnss_shift_s)
-                .clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
-            match &mut self.phase {
-                // The fixes from now on land `step` later on the IMU's time base: the time-offset
-                // state gives up what of it it had found, the running state moves back by the rest.
-                Phase::Running(f) => {
-                    let absorbed = f.absorb_latency_step(step);
-                    f.retard(step - absorbed);
-                    self.latency_s += step;
-                    // … and so do the fixes already queued.
-                    for p in self.pending.iter_mut() {
-                        p.t_s += step;
-                    }
-                    if let Some(t) = self.last_gnss_t.as_mut() {
-                        *t += step;
-                    }
-                }
-                // The bank's own states are not moved: the latency waits for the hand-over
-                // (the bank's fixes are placed by `gnss_shift_s` meanwhile).
-                Phase::Aligning(_) => {}
-                Phase::Levelling(_) | Phase::Heading { .. } => self.latency_s += step,
-            }
-        }
-        if let (Phase::Aligning(_), Some(e)) = (&self.phase, self.timing.relative_offset()) {
-            let target = e.value_s - self.latency_s;
-            if (target - self.gnss_shift_s).abs() > BANK_REPLAY_MIN_S
-                && e.sigma_s <= BANK_REPLAY_MAX_SIGMA_S
-            {
-                self.replay_bank(target);
-            }
-            let step = (target - self.gnss_shift_s).clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
-            self.shift_gnss(step);
-        } else if self.gnss_shift_s != 0.0 && matches!(self.phase, Phase::Running(_)) {
-            // The first sample after the hand-over, between fixes (none is being applied at its
-            // shifted time).
-            self.maybe_start_time_offset();
-            self.settle_gnss_shift();
-        }
+        self.follow_time_bases(&inc, raw);
         self.stats.imu_samples += 1;
         if self.vib.push(inc.dt_s, &raw.omega_b(), &raw.f_b()) {
             self.model_dirty = true;
         }
         self.still.push(&inc);
         self.push_imu_timeline(inc, raw)
-    }
-
-    /// Moves the fixes `step` [s] later onto the IMU's time line (those queued too) without moving
-    /// the solution's time.
-    fn shift_gnss(&mut self, step: f64) {
-        self.gnss_shift_s += step;
-        for p in self.pending.iter_mut() {
-            p.t_s += step;
-        }
-        if let Some(t) = self.last_gnss_t.as_mut() {
-            *t += step;
-        }
-    }
-
-    /// Runs the bank again over its record with the fixes placed by `shift_s` (once: the record is
-    /// dropped), and moves the fixes still to come by as much.
-    fn replay_bank(&mut self, shift_s: f64) {
-        let Some(log) = self.bank_log.take() else {
-            return;
-        };
-        let (a, later) = log.replay(shift_s);
-        self.phase = Phase::Aligning(a);
-        self.shift_gnss(shift_s - self.gnss_shift_s);
-        for f in later.into_iter().rev() {
-            self.pending.push_front(f);
-        }
-        // Fixes placed by different shifts meet here: kept in time order (stable).
-        self.pending
-            .make_contiguous()
-            .sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
-        self.stats.bank_replays += 1;
-    }
-
-    /// After the hand-over the shift the bank's fixes were placed by leaves the fixes' mapping. With the
-    /// time-offset state on, that state takes it over (a fix applied `s` later describes, unshifted,
-    /// a time `s` earlier than where it is applied: the time base stays the IMU's, as that state's).
-    /// Without it the running state moves along its own motion by what the fixes move (as when the
-    /// latency changes), and the latency estimate, once determined, applies it on the GNSS's time
-    /// base as before.
-    fn settle_gnss_shift(&mut self) {
-        let s = self.gnss_shift_s;
-        let Phase::Running(f) = &mut self.phase else {
-            return;
-        };
-        if self.time_offset_on {
-            f.add_time_offset(-s);
-        } else {
-            f.retard(-s);
-        }
-        self.shift_gnss(-s);
-    }
-
-    /// Switches the time-offset state on once the filter moves at the configured speed on an
-    /// accelerometer that does not shake (the state's σ from the config, no correlation yet; its
-    /// random walk from now on).
-    fn maybe_start_time_offset(&mut self) {
-        if self.time_offset_on {
-            return;
-        }
-        let (Some(v_min), Phase::Running(f)) =
-            (self.cfg.calib.time_offset_from_speed_mps, &mut self.phase)
-        else {
-            return;
-        };
-        let v = f.nav().v_n;
-        if v.x.hypot(v.y) < v_min {
-            return;
-        }
-        // Not on a shaking accelerometer: in a turn the offset's a·δt and the heading's v·δψ are
-        // told apart only by the velocity error a heading error builds up over the turn, which a large
-        // velocity random walk hides — with the state on, the mismatch study's 3–5 m/s² vibration
-        // left the position 4–6 times overconfident and the heading 3–4 times worse.
-        let q_max = effective_model(&self.base_model, &self.vib)
-            .q_accel
-            .iter()
-            .fold(0.0f64, |m, q| m.max(*q));
-        if q_max.sqrt() * 60.0 > TIME_OFFSET_MAX_VRW_MPS_PER_SQRT_H {
-            return;
-        }
-        f.set_time_offset_sigma(self.cfg.calib.time_offset_sigma_s);
-        self.time_offset_on = true;
-        self.base_model = base_model(&self.cfg, true);
-        self.model_dirty = true;
-        self.stats.time_offset_started += 1;
     }
 
     /// Stretches an increment that does not start where the last one ended over the gap (coasting on
@@ -564,14 +432,8 @@ impl Engine {
                 break;
             }
             let fix = self.pending.pop_front().expect("non-empty");
-            let t0 = inc.t_s - inc.dt_s;
-            if fix.t_s > t0 + T_EPS && fix.t_s < inc.t_s - T_EPS {
-                let (a, b) = inc.split_at(fix.t_s);
-                self.advance(&a);
-                inc = b;
-            } else if fix.t_s >= inc.t_s - T_EPS {
-                self.advance(&inc);
-                inc.dt_s = 0.0;
+            if let Some(before) = before_fix(&mut inc, fix.t_s) {
+                self.advance(&before);
             }
             self.handle_gnss(&fix);
         }
@@ -772,24 +634,6 @@ impl Engine {
         effective_model(&self.base_model, &self.vib)
     }
 
-    /// The velocity's time of validity in use: the estimate once determined, else the configured one.
-    pub fn velocity_time_offset_s(&self) -> f64 {
-        self.timing
-            .velocity_offset()
-            .map(|e| e.value_s)
-            .unwrap_or(self.cfg.gnss.velocity_time_offset_s)
-    }
-
-    /// The IMU latency applied (and the estimate behind it).
-    pub fn imu_latency(&self) -> (f64, Option<TimeEstimate>) {
-        (self.latency_s, self.timing.imu_latency())
-    }
-
-    /// The velocity time-of-validity estimate, once determined.
-    pub fn velocity_offset_estimate(&self) -> Option<TimeEstimate> {
-        self.timing.velocity_offset()
-    }
-
     /// The adaptive noise scales in force.
     pub fn noise_scales(&self) -> NoiseScales {
         self.adapter.scales()
@@ -847,84 +691,6 @@ impl Engine {
         std::mem::take(&mut self.smoothed)
     }
 
-    /// The current solution, once navigating.
-    pub fn solution(&self) -> Option<Solution> {
-        if let Phase::Aligning(a) = &self.phase {
-            let s = a.snapshot()?;
-            return Some(Solution {
-                t_s: s.t_s - self.latency_s,
-                mode: Mode::Align,
-                pos: s.pos,
-                v_n: s.v_n,
-                q_nb: s.q_nb,
-                omega_ib_b: self
-                    .last_raw
-                    .map(|r| r.omega_b() - s.sensor.bg_b)
-                    .unwrap_or_else(Vector3::zeros),
-                std_pos_ned_m: s.std_pos_ned_m,
-                std_v_n_mps: s.std_v_n_mps,
-                std_euler_rad: s.std_euler_rad,
-                sensor: s.sensor,
-                gsf: a.gsf_yaw(),
-                noise: self.adapter.scales(),
-                filter_step: None,
-                calib: None,
-            });
-        }
-        let Phase::Running(f) = &self.phase else {
-            return None;
-        };
-        let nav = f.nav();
-        let std = f.std();
-        let std_pos = std.pos_ned_m;
-        let since = self
-            .last_pos_accept_s
-            .map(|t| nav.t_s - t)
-            .unwrap_or(f64::INFINITY);
-        let horiz = (std_pos.x * std_pos.x + std_pos.y * std_pos.y).sqrt();
-        let realigning = self.monitor.as_ref().is_some_and(|m| m.realigning());
-        let mut std_euler = std.euler_rad;
-        if realigning {
-            // Distrusted: publish the larger of the two estimators' σ.
-            if let Some(m) = &self.monitor {
-                std_euler.z = std_euler.z.max(m.gsf_yaw().var_rad2.sqrt());
-            }
-        }
-        let mode = if realigning {
-            Mode::Align
-        } else if self.degraded_until_fix
-            || since > self.cfg.degraded_after_s
-            || horiz > self.cfg.degraded_std_m
-        {
-            Mode::Degraded
-        } else if since > self.cfg.coast_after_s {
-            Mode::Coast
-        } else {
-            Mode::Nav
-        };
-        Some(Solution {
-            t_s: nav.t_s - self.latency_s,
-            mode,
-            pos: nav.pos,
-            v_n: nav.v_n,
-            q_nb: nav.q_nb,
-            omega_ib_b: f.omega_ib_b(),
-            std_pos_ned_m: std_pos,
-            std_v_n_mps: std.vel_ned_mps,
-            std_euler_rad: std_euler,
-            sensor: *f.sensor(),
-            gsf: self.monitor.as_ref().map(|m| m.gsf_yaw()),
-            noise: self.adapter.scales(),
-            filter_step: f.smoother_step().map(|k| (self.smoothed.len() as u32, k)),
-            calib: f.calibration_std().map(|(s_dt, s_l)| CalibEstimate {
-                time_offset_s: f.sensor().gnss_dt_s,
-                std_time_offset_s: s_dt,
-                lever_arm_b: self.cfg.gnss.lever_arm_b + f.sensor().dlever_b,
-                std_lever_arm_m: s_l,
-            }),
-        })
-    }
-
     /// The GSF bank's composite yaw (aligning, or monitoring after hand-over).
     pub fn gsf_yaw(&self) -> Option<GsfYaw> {
         match (&self.phase, &self.monitor) {
@@ -947,6 +713,24 @@ impl Engine {
     /// Earth quantities at the current position, for callers that need them (e.g. simulation checks).
     pub fn earth(&self) -> Option<EarthAt> {
         self.filter().map(|f| EarthAt::new(&f.nav().pos))
+    }
+}
+
+/// The part of `inc` to advance before a fix at `t_fix_s`, `inc` keeping the rest: none when the
+/// fix is at (or before) the increment's start, all of it (`inc` left empty) when at or after its
+/// end, else the increment split at the fix.
+fn before_fix(inc: &mut ImuIncrement, t_fix_s: f64) -> Option<ImuIncrement> {
+    let t0 = inc.t_s - inc.dt_s;
+    if t_fix_s > t0 + T_EPS && t_fix_s < inc.t_s - T_EPS {
+        let (a, b) = inc.split_at(t_fix_s);
+        *inc = b;
+        Some(a)
+    } else if t_fix_s >= inc.t_s - T_EPS {
+        let a = *inc;
+        inc.dt_s = 0.0;
+        Some(a)
+    } else {
+        None
     }
 }
 
