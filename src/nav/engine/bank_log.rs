@@ -18,7 +18,8 @@ use crate::nav::gnss::GnssFix;
 use crate::nav::mech::ImuIncrement;
 use nalgebra::Vector3;
 
-/// Increments and fixes kept at most: 300 s at 400 Hz (about 25 MB would be 10⁶; this is ~10 MB).
+/// Increments and fixes kept at most: 300 s at 400 Hz, under 12 MB (an event is 96 bytes; a fix's
+/// record is boxed, one allocation per fix).
 pub const MAX_EVENTS: usize = 120_000;
 
 #[derive(Debug, Clone)]
@@ -26,12 +27,15 @@ enum Event {
     /// An increment as advanced, with the noise floor the bank had then.
     Imu(ImuIncrement, Option<(f64, f64)>),
     /// A fix as applied (its time already moved by `shift_s`), with its σ.
-    Fix {
-        fix: GnssFix,
-        std_p: Vector3<f64>,
-        std_v: Vector3<f64>,
-        shift_s: f64,
-    },
+    Fix(Box<FixEvent>),
+}
+
+#[derive(Debug, Clone)]
+struct FixEvent {
+    fix: GnssFix,
+    std_p: Vector3<f64>,
+    std_v: Vector3<f64>,
+    shift_s: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -61,12 +65,12 @@ impl BankLog {
         std_v: &Vector3<f64>,
         shift_s: f64,
     ) {
-        self.events.push(Event::Fix {
+        self.events.push(Event::Fix(Box::new(FixEvent {
             fix: *fix,
             std_p: *std_p,
             std_v: *std_v,
             shift_s,
-        });
+        })));
     }
 
     /// The bank run again from its start with every fix placed by `shift_s` instead of the shift it
@@ -79,15 +83,10 @@ impl BankLog {
             .events
             .iter()
             .filter_map(|e| match e {
-                Event::Fix {
-                    fix,
-                    std_p,
-                    std_v,
-                    shift_s: s,
-                } => {
-                    let mut f = *fix;
-                    f.t_s += shift_s - s;
-                    Some((f, *std_p, *std_v))
+                Event::Fix(x) => {
+                    let mut f = x.fix;
+                    f.t_s += shift_s - x.shift_s;
+                    Some((f, x.std_p, x.std_v))
                 }
                 Event::Imu(..) => None,
             })
@@ -186,6 +185,17 @@ mod tests {
             .unwrap()
             .t_s;
         (a, log, t_end, last_fix_t)
+    }
+
+    #[test]
+    fn the_record_is_bounded_in_memory() {
+        // 96 bytes an event: the full record stays under 12 MB.
+        assert!(
+            std::mem::size_of::<Event>() <= 96,
+            "{}",
+            std::mem::size_of::<Event>()
+        );
+        assert!(MAX_EVENTS * std::mem::size_of::<Event>() < 12_000_000);
     }
 
     #[test]
