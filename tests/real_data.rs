@@ -158,11 +158,11 @@ fn drive_dead_reckons_through_15_s_outages_every_60_s() {
     );
     assert_eq!(o.unscored, 0);
     // Scored before any information from the returning epoch (the returning velocity's time of validity
-    // is 0.125 s before its stamp, inside the window). Measured 7.29 / 19.4 m at the windows' ends,
-    // 7.35 / 19.4 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
-    assert!(o.mean_horizontal_m < 7.8, "mean {} m", o.mean_horizontal_m);
-    assert!(o.max_horizontal_m < 20.5, "max {} m", o.max_horizontal_m);
-    assert!(o.mean_max_inside_m < 7.8 && o.max_max_inside_m < 20.5);
+    // is 0.125 s before its stamp, inside the window). Measured 7.288 / 19.390 m at the windows'
+    // ends, 7.346 / 19.390 m largest inside (KF-GINS tuned on this drive: 10.2 / 25.2 m at the ends).
+    assert!(o.mean_horizontal_m < 7.6, "mean {} m", o.mean_horizontal_m);
+    assert!(o.max_horizontal_m < 19.9, "max {} m", o.max_horizontal_m);
+    assert!(o.mean_max_inside_m < 7.6 && o.max_max_inside_m < 19.9);
     assert_eq!(r.sum.non_finite_solutions, 0);
 }
 

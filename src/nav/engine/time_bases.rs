@@ -29,18 +29,13 @@ impl Engine {
                 .clamp(-0.2 * inc.dt_s, 0.2 * inc.dt_s);
             match &mut self.phase {
                 // The fixes from now on land `step` later on the IMU's time base: the time-offset
-                // state gives up what of it it had found, the running state moves back by the rest.
+                // state gives up what of it it had found, the running state moves back by the rest …
                 Phase::Running(f) => {
                     let absorbed = f.absorb_latency_step(step);
                     f.retard(step - absorbed);
                     self.latency_s += step;
                     // … and so do the fixes already queued.
-                    for p in self.pending.iter_mut() {
-                        p.t_s += step;
-                    }
-                    if let Some(t) = self.last_gnss_t.as_mut() {
-                        *t += step;
-                    }
+                    self.move_queued_fixes(step);
                 }
                 // The bank's own states are not moved: the latency waits for the hand-over
                 // (the bank's fixes are placed by `gnss_shift_s` meanwhile).
@@ -69,6 +64,11 @@ impl Engine {
     /// the solution's time.
     fn shift_gnss(&mut self, step: f64) {
         self.gnss_shift_s += step;
+        self.move_queued_fixes(step);
+    }
+
+    /// Moves the queued fixes and the last fix's time `step` [s] later on the IMU's time line.
+    fn move_queued_fixes(&mut self, step: f64) {
         for p in self.pending.iter_mut() {
             p.t_s += step;
         }
