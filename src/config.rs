@@ -92,6 +92,9 @@ pub struct GnssSection {
     /// Time of validity of the velocity relative to the fix stamp [s] (negative: it describes an
     /// earlier instant, as a velocity averaged over the last epoch interval does).
     pub velocity_time_offset_s: f64,
+    /// Add the variance of the position error that the receiver's velocity shows to be correlated
+    /// over seconds to the published position σ.
+    pub consider_correlated: bool,
 }
 
 impl Default for GnssSection {
@@ -115,6 +118,7 @@ impl Default for GnssSection {
             min_std_vel_mps: d.min_std_vel_mps,
             max_lag_s: d.max_lag_s,
             velocity_time_offset_s: d.velocity_time_offset_s,
+            consider_correlated: d.consider_correlated,
         }
     }
 }
@@ -676,6 +680,7 @@ impl Config {
             } else {
                 return invalid("gnss.velocity_time_offset_s must be within ±1 s");
             },
+            consider_correlated: g.consider_correlated,
         };
         let method = match i.method.as_str() {
             "level" => InitMethod::Level(yaw),

@@ -59,9 +59,21 @@ fn fly_heading_unknown(
     spec: &ImuSpec,
     seed: u64,
 ) -> (Vec<Solution>, ReplaySummary) {
+    fly_heading_unknown_with(sc, traj, spec, seed, |_| {})
+}
+
+/// [`fly_heading_unknown`] with the engine's configuration changed by `edit`.
+fn fly_heading_unknown_with(
+    sc: &Scenario,
+    traj: &Trajectory,
+    spec: &ImuSpec,
+    seed: u64,
+    edit: impl FnOnce(&mut navfuse::nav::EngineConfig),
+) -> (Vec<Solution>, ReplaySummary) {
     let (imu, gnss) = simulate(traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
     let mut cfg = engine_config_for_sim(traj, spec, &sc.gnss, sc.still_s, 5.0, seed);
     cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
+    edit(&mut cfg);
     let mut sols = Vec::new();
     let sum = run_flight(&cfg, traj.truth[0].t_s, &imu, &gnss, |s| sols.push(*s));
     (sols, sum)
@@ -324,4 +336,73 @@ fn starting_in_motion_before_a_turn_takes_the_tilt_from_the_alignment() {
     // (measured: yaw 0.07°, roll/pitch 0.09° / 0.31°)
     assert!(end < 0.3, "{end}");
     assert!(tilt.x.abs().to_degrees() < 0.3 && tilt.y.abs().to_degrees() < 0.5);
+}
+
+/// The mean position NEES over a flight's solutions, against the truth (as the study scores it).
+fn position_nees(sols: &[Solution], truth: &navfuse::eval::compare::Truth) -> f64 {
+    let mut acc = (0.0, 0usize);
+    for s in sols {
+        let Some(tr) = truth.at(s.t_s, 1.0) else {
+            continue;
+        };
+        let Some(d) = epoch_error(&Estimate::from(s), &tr).pos_ned_m else {
+            continue;
+        };
+        acc.0 += (0..3)
+            .map(|i| (d[i] / s.std_pos_ned_m[i]).powi(2))
+            .sum::<f64>();
+        acc.1 += 1;
+    }
+    acc.0 / acc.1.max(1) as f64
+}
+
+#[test]
+fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
+    // GIVEN a receiver whose position carries a Gauss–Markov error (σ 1 m, τ 60 s) its σ leaves out,
+    // on the s-turns with the heading unknown (the mismatch study's correlated-error cell),
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut runs = Vec::new();
+    for gm_sigma_m in [1.0, 0.0] {
+        sc.gnss.gm_sigma_m = gm_sigma_m;
+        sc.gnss.gm_tau_s = 60.0;
+        let traj = sc.trajectory().unwrap();
+        let truth = truth_records(&traj);
+        let (mut on, mut off) = (Vec::new(), Vec::new());
+        for seed in 1..=7 {
+            for (consider, out) in [(true, &mut on), (false, &mut off)] {
+                let (sols, _) =
+                    fly_heading_unknown_with(&sc, &traj, &ImuSpec::mems_mid_grade(), seed, |c| {
+                        c.gnss.consider_correlated = consider
+                    });
+                out.push(position_nees(&sols, &truth));
+            }
+        }
+        println!(
+            "GM σ {gm_sigma_m} m: position NEES per seed with the correlated error considered {:?}, without {:?}",
+            on.iter()
+                .map(|v| (v * 10.0).round() / 10.0)
+                .collect::<Vec<_>>(),
+            off.iter()
+                .map(|v| (v * 10.0).round() / 10.0)
+                .collect::<Vec<_>>()
+        );
+        runs.push((median(on.clone()), median(off.clone()), on, off));
+    }
+    // THEN the receiver's own velocity shows the error and its variance enters the published σ: the
+    // median NEES (expectation 3) falls from hundreds to about ten — the first minute, before any lag
+    // can show the error, stays overconfident (measured: medians 12.2 against 503.4; per seed 3.8 …
+    // 18.4 against 173 … 776),
+    let (gm_on, gm_off, _, _) = &runs[0];
+    assert!(*gm_on < 15.0, "{gm_on}");
+    assert!(*gm_off > 300.0, "{gm_off}");
+    // AND with a white error it (nearly) never adds anything: the NEES stays at its expectation
+    // (measured: 2.4 … 4.6, six of seven seeds unchanged, one 2.6 → 2.4).
+    let (_, _, w_on, w_off) = &runs[1];
+    for (a, b) in w_on.iter().zip(w_off) {
+        assert!(a / b > 0.85 && *a > 2.0, "{a} vs {b}");
+    }
 }

@@ -55,8 +55,10 @@ impl Decimator {
 }
 
 /// The smoothed solution of one forward solution (the forward one where no backward pass covers it:
-/// alignment, or a run too short to smooth).
-fn smoothed(s: &Solution, runs: &[SmoothedRun]) -> Solution {
+/// alignment, or a run too short to smooth). `corr_var_ned_m2`, the correlated GNSS error's variance
+/// over the whole flight, is added to the smoothed position's (the smoother, like the filter, follows
+/// that error).
+fn smoothed(s: &Solution, runs: &[SmoothedRun], corr_var_ned_m2: &Vector3<f64>) -> Solution {
     let Some((run, step)) = s.filter_step else {
         return *s;
     };
@@ -73,7 +75,8 @@ fn smoothed(s: &Solution, runs: &[SmoothedRun]) -> Solution {
     o.pos = pos;
     o.v_n = v_n;
     o.q_nb = q_nb;
-    o.std_pos_ned_m = Vector3::new(std[0], std[1], std[2]);
+    o.std_pos_ned_m =
+        Vector3::new(std[0], std[1], std[2]).zip_map(corr_var_ned_m2, |s, c| (s * s + c).sqrt());
     o.std_v_n_mps = Vector3::new(std[3], std[4], std[5]);
     o.std_euler_rad = euler_std_from_phi_cov(&q_nb, &p_att);
     o.sensor.bg_b += Vector3::new(dx[9], dx[10], dx[11]);
@@ -86,7 +89,7 @@ fn smoothed(s: &Solution, runs: &[SmoothedRun]) -> Solution {
 fn start_heading(forward: &[Solution], runs: &[SmoothedRun]) -> Option<(f64, f64)> {
     use navfuse::nav::earth::{omega_en_n, omega_ie_n};
     let i_nav = forward.iter().position(|s| s.filter_step.is_some())?;
-    let s_nav = smoothed(&forward[i_nav], runs);
+    let s_nav = smoothed(&forward[i_nav], runs, &Vector3::zeros());
     if s_nav.filter_step.is_none() || s_nav.std_euler_rad.z > 2f64.to_radians() {
         return None;
     }
@@ -144,9 +147,10 @@ enum Source {
 }
 
 /// One forward pass with the smoother's record: the backward passes, the duration [s], the IMU
-/// samples used and the solutions produced. Each solution goes to `on` (with its update reports) as
+/// samples used, the solutions produced and the correlated GNSS error's variance at the end (NED
+/// [m²], [`navfuse::nav::gnss_corr`]). Each solution goes to `on` (with its update reports) as
 /// it comes and is not kept: what stays in memory is the smoother's record, per covariance epoch.
-type PassOut = (Vec<SmoothedRun>, f64, u64, u64);
+type PassOut = (Vec<SmoothedRun>, f64, u64, u64, Vector3<f64>);
 
 fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
     src: &Source,
@@ -174,7 +178,8 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
             let mut engine = Engine::new(ecfg);
             let sum = replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?;
             let runs = engine.finish_smoother();
-            (runs, sum.duration_s(), sum.engine.imu_samples)
+            let corr = engine.gnss_correlated_var_ned_m2();
+            (runs, sum.duration_s(), sum.engine.imu_samples, corr)
         }
         Source::Recording { fuser, records } => {
             let mut f = fuser.as_ref().clone();
@@ -195,13 +200,14 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
             }
             let runs = fu.engine_mut().finish_smoother();
             let n = fu.engine().stats().imu_samples;
-            (runs, first.map(|f| last - f).unwrap_or(0.0), n)
+            let corr = fu.engine().gnss_correlated_var_ned_m2();
+            (runs, first.map(|f| last - f).unwrap_or(0.0), n, corr)
         }
     };
     if let Some(e) = err {
         return Err(e);
     }
-    Ok((out.0, out.1, out.2, n_sol))
+    Ok((out.0, out.1, out.2, n_sol, out.3))
 }
 
 pub fn run(a: PostArgs) -> anyhow::Result<()> {
@@ -327,7 +333,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         period,
         next: f64::NEG_INFINITY,
     };
-    let (runs, duration_s, imu_samples, _) = pass(&src, ecfg, |f, reps| {
+    let (runs, duration_s, imu_samples, _, mut corr) = pass(&src, ecfg, |f, reps| {
         if !prefix_dropped && prefix.last().is_none_or(|p| p.filter_step.is_none()) {
             if prefix
                 .first()
@@ -366,7 +372,8 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
                     yaw_rad,
                     sigma_rad,
                 });
-            let (r2, _, _, _) = pass(&src, e2, |_, _| Ok(()))?;
+            let (r2, _, _, _, c2) = pass(&src, e2, |_, _| Ok(()))?;
+            corr = c2;
             println!(
                 "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
                 yaw_rad.to_degrees(),
@@ -384,8 +391,8 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         period,
         next: f64::NEG_INFINITY,
     };
-    let (again, _, _, n_smoothed) = pass(&src, final_cfg, |f, _| {
-        let s = smoothed(f, &final_runs);
+    let (again, _, _, n_smoothed, _) = pass(&src, final_cfg, |f, _| {
+        let s = smoothed(f, &final_runs, &corr);
         if dec.due(s.t_s) {
             write_solution_row(&mut ws, &s, calib_cols)?;
             sbet::write_record(

@@ -321,6 +321,16 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         engine.velocity_time_offset_s(),
         fmt_est(engine.velocity_offset_estimate())
     );
+    if engine.config().gnss.consider_correlated {
+        let c = engine.gnss_correlated_var_ned_m2().map(f64::sqrt);
+        println!(
+            "  GNSS position error correlated over seconds (receiver's position against its velocity, lags 1–64 s; added to the published σ): σ N/E/D [{:.3}, {:.3}, {:.3}] m; velocity time of validity {:+.3} s off",
+            c.x,
+            c.y,
+            c.z,
+            engine.gnss_corr_velocity_offset_s()
+        );
+    }
     if let Some(c) = engine.solution().and_then(|s| s.calib) {
         let (l, sl) = (c.lever_arm_b, c.std_lever_arm_m);
         println!(

@@ -65,18 +65,24 @@ impl Geodetic {
     /// NED displacement [m] from `other` to `self` (first order, for small separations).
     pub fn ned_from(&self, other: &Geodetic) -> Vector3<f64> {
         let r = Radii::at(other.lat_rad);
-        let mut dlon = self.lon_rad - other.lon_rad;
-        // Longitudes may be given in different branches.
-        if dlon > std::f64::consts::PI {
-            dlon -= 2.0 * std::f64::consts::PI;
-        } else if dlon < -std::f64::consts::PI {
-            dlon += 2.0 * std::f64::consts::PI;
-        }
+        let dlon = lon_diff_rad(self.lon_rad, other.lon_rad);
         Vector3::new(
             (self.lat_rad - other.lat_rad) * (r.meridian_m + other.alt_m),
             dlon * (r.normal_m + other.alt_m) * other.lat_rad.cos(),
             -(self.alt_m - other.alt_m),
         )
+    }
+}
+
+/// `lon_a − lon_b` [rad] within ±π: longitudes may be given in different branches.
+pub fn lon_diff_rad(lon_a: f64, lon_b: f64) -> f64 {
+    let d = lon_a - lon_b;
+    if d > std::f64::consts::PI {
+        d - 2.0 * std::f64::consts::PI
+    } else if d < -std::f64::consts::PI {
+        d + 2.0 * std::f64::consts::PI
+    } else {
+        d
     }
 }
 

@@ -7,6 +7,7 @@ pub mod earth;
 pub mod engine;
 pub mod eskf;
 pub mod gnss;
+pub mod gnss_corr;
 pub mod imu_spec;
 pub mod mech;
 pub mod rotation;

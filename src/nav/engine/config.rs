@@ -102,6 +102,9 @@ pub struct GnssUse {
     /// Time of validity of the velocity relative to the fix's stamp [s]: receivers that derive velocity
     /// over the last epoch interval report it half an interval late (−0.125 s at 4 Hz).
     pub velocity_time_offset_s: f64,
+    /// Measure the position error that is correlated over seconds (from the receiver's velocity,
+    /// [`crate::nav::gnss_corr`]) and add its variance to the published position σ.
+    pub consider_correlated: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -273,6 +276,7 @@ impl EngineConfig {
                 min_std_vel_mps: 0.05,
                 max_lag_s: 0.05,
                 velocity_time_offset_s: 0.0,
+                consider_correlated: true,
             },
             init: InitConfig {
                 method: InitMethod::Level(yaw),

@@ -35,6 +35,7 @@ use super::align::aligner::{AlignConfig, AlignContext, Aligner, Handover, Monito
 use super::align::gsf::GsfYaw;
 use super::eskf::{Eskf, InitialSigma, ProcessModel, SensorErrors, UpdateReport, idx};
 use super::gnss::GnssFix;
+use super::gnss_corr::GnssCorrMeter;
 use super::mech::{EarthAt, ImuIncrement, NavState};
 use super::rotation::{euler_from_quat, quat_from_euler, quat_from_rotvec, wrap_pi};
 use super::smoother::SmoothedRun;
@@ -109,6 +110,8 @@ pub struct Engine {
     /// The vibration floor or the adaptive scales changed: the filter's model is refreshed.
     model_dirty: bool,
     timing: TimingEstimator,
+    /// The receiver's position error correlated over seconds, for the published σ.
+    gnss_corr: GnssCorrMeter,
     /// The IMU latency applied: GNSS fixes move this much later onto the IMU's time line, and the
     /// solution's time of validity this much earlier [s]. Follows the estimate at a bounded rate.
     latency_s: f64,
@@ -174,6 +177,7 @@ impl Engine {
             motion_lev: Leveller::default(),
             model_dirty: true,
             timing: TimingEstimator::new(cfg.timing),
+            gnss_corr: GnssCorrMeter::new(),
             latency_s: 0.0,
             time_offset_on: cfg.calib.time_offset,
             gnss_shift_s: 0.0,
@@ -640,6 +644,21 @@ impl Engine {
     }
 
     /// The vibration measured on the IMU stream (white-noise densities² per axis), once known.
+    /// The variance of the GNSS position error that the receiver's velocity shows to be correlated
+    /// over seconds, per NED axis [m²] (0 when `gnss.consider_correlated` is off).
+    pub fn gnss_correlated_var_ned_m2(&self) -> Vector3<f64> {
+        if self.cfg.gnss.consider_correlated {
+            self.gnss_corr.variance_ned_m2()
+        } else {
+            Vector3::zeros()
+        }
+    }
+
+    /// The residual velocity time of validity the correlated-error meter corrects for [s].
+    pub fn gnss_corr_velocity_offset_s(&self) -> f64 {
+        self.gnss_corr.residual_velocity_offset_s()
+    }
+
     pub fn vibration(&self) -> Option<super::adapt::Vibration> {
         self.vib.measured()
     }

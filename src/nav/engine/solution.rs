@@ -19,7 +19,7 @@ impl Engine {
                     .last_raw
                     .map(|r| r.omega_b() - s.sensor.bg_b)
                     .unwrap_or_else(Vector3::zeros),
-                std_pos_ned_m: s.std_pos_ned_m,
+                std_pos_ned_m: self.with_correlated(s.std_pos_ned_m),
                 std_v_n_mps: s.std_v_n_mps,
                 std_euler_rad: s.std_euler_rad,
                 sensor: s.sensor,
@@ -67,7 +67,7 @@ impl Engine {
             v_n: nav.v_n,
             q_nb: nav.q_nb,
             omega_ib_b: f.omega_ib_b(),
-            std_pos_ned_m: std_pos,
+            std_pos_ned_m: self.with_correlated(std_pos),
             std_v_n_mps: std.vel_ned_mps,
             std_euler_rad: std_euler,
             sensor: *f.sensor(),
@@ -81,5 +81,13 @@ impl Engine {
                 std_lever_arm_m: s_l,
             }),
         })
+    }
+
+    /// The filter's position σ with the correlated GNSS error's variance added (a consider term:
+    /// the filter follows that error, so against the truth it adds to what the filter knows). The
+    /// mode's σ test keeps the filter's own σ.
+    fn with_correlated(&self, std_pos_ned_m: Vector3<f64>) -> Vector3<f64> {
+        let c = self.gnss_correlated_var_ned_m2();
+        std_pos_ned_m.zip_map(&c, |s, c| (s * s + c).sqrt())
     }
 }
