@@ -406,3 +406,44 @@ fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
         assert!(a / b > 0.85 && *a > 2.0, "{a} vs {b}");
     }
 }
+
+#[test]
+fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
+    // GIVEN GNSS at 1 Hz stamped 0, 0.1 or 0.2 s late (not told), the heading unknown: the bank
+    // aligns for about 80–140 s with every fix v·δt along the track (3 m at 30 m/s and 0.1 s),
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.gnss.rate_hz = 1.0;
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (mut medians, mut lowest) = (Vec::new(), f64::INFINITY);
+    for latency_s in [0.0, 0.1, 0.2] {
+        sc.gnss.latency_s = latency_s;
+        let traj = sc.trajectory().unwrap();
+        let truth = truth_records(&traj);
+        let nees: Vec<f64> = (1..=5)
+            .map(|seed| {
+                let (sols, _) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), seed);
+                position_nees(&sols, &truth)
+            })
+            .collect();
+        println!(
+            "1 Hz, {latency_s} s late: position NEES per seed {:?}",
+            nees.iter()
+                .map(|v| (v * 100.0).round() / 100.0)
+                .collect::<Vec<_>>()
+        );
+        lowest = nees.iter().copied().fold(lowest, f64::min);
+        medians.push(median(nees));
+    }
+    // THEN the aligning solution's position σ carries the time offset's prior σ (0.1 s) times the
+    // speed until the timing estimator has found the offset, and the flight's position NEES
+    // (expectation 3) stays near it whether or not the stamps are late (measured: medians 2.55 /
+    // 3.93 / 4.53, per seed 2.37 … 6.48; without the term on the same seeds 3.19 / 12.06 / 31.89),
+    assert!(medians[0] < 3.5, "{medians:?}");
+    assert!(medians[1] < 5.0, "{medians:?}");
+    assert!(medians[2] < 6.0, "{medians:?}");
+    // AND it does not make the solution under-confident (NEES well below 3) on any seed.
+    assert!(lowest > 2.0, "{lowest}");
+}

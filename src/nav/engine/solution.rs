@@ -19,7 +19,7 @@ impl Engine {
                     .last_raw
                     .map(|r| r.omega_b() - s.sensor.bg_b)
                     .unwrap_or_else(Vector3::zeros),
-                std_pos_ned_m: self.with_correlated(s.std_pos_ned_m),
+                std_pos_ned_m: self.with_consider(s.std_pos_ned_m, &s.v_n),
                 std_v_n_mps: s.std_v_n_mps,
                 std_euler_rad: s.std_euler_rad,
                 sensor: s.sensor,
@@ -67,7 +67,7 @@ impl Engine {
             v_n: nav.v_n,
             q_nb: nav.q_nb,
             omega_ib_b: f.omega_ib_b(),
-            std_pos_ned_m: self.with_correlated(std_pos),
+            std_pos_ned_m: self.with_consider(std_pos, &nav.v_n),
             std_v_n_mps: std.vel_ned_mps,
             std_euler_rad: std_euler,
             sensor: *f.sensor(),
@@ -83,11 +83,35 @@ impl Engine {
         })
     }
 
-    /// The filter's position σ with the correlated GNSS error's variance added (a consider term:
-    /// the filter follows that error, so against the truth it adds to what the filter knows). The
-    /// mode's σ test keeps the filter's own σ.
-    fn with_correlated(&self, std_pos_ned_m: Vector3<f64>) -> Vector3<f64> {
+    /// The filter's position σ with what it cannot know added (consider terms: the filter follows
+    /// these errors, so against the truth they add to what it knows): the correlated GNSS error's
+    /// variance, and while no time-offset state estimates it the unknown GNSS–IMU time offset, which
+    /// puts every fix v·δt along the track (at 1 Hz GNSS with 0.1 s of untold latency the bank's 0.5 m
+    /// σ against 3 m of error for its first 90 s). The mode's σ test keeps the filter's own σ.
+    fn with_consider(&self, std_pos_ned_m: Vector3<f64>, v_n: &Vector3<f64>) -> Vector3<f64> {
         let c = self.gnss_correlated_var_ned_m2();
-        std_pos_ned_m.zip_map(&c, |s, c| (s * s + c).sqrt())
+        let sd = self.untold_time_offset_sigma_s();
+        std_pos_ned_m
+            .zip_map(&c, |s, c| s * s + c)
+            .zip_map(v_n, |s2, v| (s2 + (v * sd).powi(2)).sqrt())
+    }
+
+    /// The σ of the GNSS–IMU time offset that nothing in the filter carries [s]: 0 when the timing
+    /// is taken as known (no time-offset state configured) or the state estimates it; else the
+    /// state's prior σ, or less once the timing estimator's offset is applied (its σ plus what is
+    /// not yet applied of it).
+    pub fn untold_time_offset_sigma_s(&self) -> f64 {
+        let c = &self.cfg.calib;
+        if !(c.time_offset || c.time_offset_from_speed_mps.is_some()) {
+            return 0.0;
+        }
+        if !matches!(self.phase, Phase::Aligning(_)) {
+            return 0.0;
+        }
+        let est = self
+            .timing
+            .relative_offset()
+            .map(|e| e.sigma_s + (e.value_s - self.latency_s - self.gnss_shift_s).abs());
+        est.map_or(c.time_offset_sigma_s, |s| s.min(c.time_offset_sigma_s))
     }
 }
