@@ -237,9 +237,7 @@ fn a_hard_turn_that_every_yaw_hypothesis_finds_inconsistent_keeps_the_bank_s_hea
     use navfuse::nav::align::gsf::{GsfBank, GsfConfig};
     // GIVEN 1 Hz GNSS stamped 0.1 s late (not told) and the s-turns flight's first turn, 17 m/s²
     // flat: 1.7 m/s of velocity the IMU-predicted hypotheses cannot explain at its onset,
-    let mut sc = Scenario::builtin("s-turns").unwrap();
-    sc.gnss.rate_hz = 1.0;
-    sc.gnss.latency_s = 0.1;
+    let sc = s_turns_with_gnss(1.0, 0.1);
     let traj = sc.trajectory().unwrap();
     let (imu, gnss) = simulate(&traj, &sc.imu_error_model().unwrap(), &sc.gnss, 1);
     let t0 = traj.truth[0];
@@ -338,22 +336,47 @@ fn starting_in_motion_before_a_turn_takes_the_tilt_from_the_alignment() {
     assert!(tilt.x.abs().to_degrees() < 0.3 && tilt.y.abs().to_degrees() < 0.5);
 }
 
+/// Each solution's position error against the truth, NED [m], where the truth has that epoch.
+fn position_errors<'a>(
+    sols: &'a [Solution],
+    truth: &'a navfuse::eval::compare::Truth,
+) -> impl Iterator<Item = (&'a Solution, Vector3<f64>)> + 'a {
+    sols.iter().filter_map(|s| {
+        let tr = truth.at(s.t_s, 1.0)?;
+        Some((s, epoch_error(&Estimate::from(s), &tr).pos_ned_m?))
+    })
+}
+
 /// The mean position NEES over a flight's solutions, against the truth (as the study scores it).
 fn position_nees(sols: &[Solution], truth: &navfuse::eval::compare::Truth) -> f64 {
-    let mut acc = (0.0, 0usize);
-    for s in sols {
-        let Some(tr) = truth.at(s.t_s, 1.0) else {
-            continue;
-        };
-        let Some(d) = epoch_error(&Estimate::from(s), &tr).pos_ned_m else {
-            continue;
-        };
-        acc.0 += (0..3)
+    mean(position_errors(sols, truth).map(|(s, d)| {
+        (0..3)
             .map(|i| (d[i] / s.std_pos_ned_m[i]).powi(2))
-            .sum::<f64>();
-        acc.1 += 1;
-    }
-    acc.0 / acc.1.max(1) as f64
+            .sum::<f64>()
+    }))
+}
+
+/// The horizontal RMS error over a flight's solutions, against the truth.
+fn horizontal_rms(sols: &[Solution], truth: &navfuse::eval::compare::Truth) -> f64 {
+    mean(position_errors(sols, truth).map(|(_, d)| d[0] * d[0] + d[1] * d[1])).sqrt()
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    sum / n.max(1) as f64
+}
+
+/// The s-turns flight with GNSS at `rate_hz`, its stamps `latency_s` late.
+fn s_turns_with_gnss(rate_hz: f64, latency_s: f64) -> Scenario {
+    let mut sc = Scenario::builtin("s-turns").unwrap();
+    sc.gnss.rate_hz = rate_hz;
+    sc.gnss.latency_s = latency_s;
+    sc
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 #[test]
@@ -361,10 +384,6 @@ fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
     // GIVEN a receiver whose position carries a Gauss–Markov error (σ 1 m, τ 60 s) its σ leaves out,
     // on the s-turns with the heading unknown (the mismatch study's correlated-error cell),
     let mut sc = Scenario::builtin("s-turns").unwrap();
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let mut runs = Vec::new();
     for gm_sigma_m in [1.0, 0.0] {
         sc.gnss.gm_sigma_m = gm_sigma_m;
@@ -394,13 +413,13 @@ fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
     }
     // THEN the receiver's own velocity shows the error and its variance enters the published σ: the
     // median NEES (expectation 3) falls from hundreds to about ten — the first minute, before any lag
-    // can show the error, stays overconfident (measured: medians 12.2 against 503.4; per seed 3.8 …
-    // 18.4 against 173 … 776),
+    // can show the error, stays overconfident (measured: medians 11.3 against 505.4; per seed 3.2 …
+    // 17.8 against 174 … 771),
     let (gm_on, gm_off, _, _) = &runs[0];
     assert!(*gm_on < 15.0, "{gm_on}");
     assert!(*gm_off > 300.0, "{gm_off}");
     // AND with a white error it (nearly) never adds anything: the NEES stays at its expectation
-    // (measured: 2.4 … 4.6, six of seven seeds unchanged, one 2.6 → 2.4).
+    // (measured: 2.3 … 4.8, six of seven seeds unchanged, one 2.7 → 2.5).
     let (_, _, w_on, w_off) = &runs[1];
     for (a, b) in w_on.iter().zip(w_off) {
         assert!(a / b > 0.85 && *a > 2.0, "{a} vs {b}");
@@ -413,10 +432,6 @@ fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
     // aligns for about 80–140 s with every fix v·δt along the track (3 m at 30 m/s and 0.1 s),
     let mut sc = Scenario::builtin("s-turns").unwrap();
     sc.gnss.rate_hz = 1.0;
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let (mut medians, mut lowest) = (Vec::new(), f64::INFINITY);
     for latency_s in [0.0, 0.1, 0.2] {
         sc.gnss.latency_s = latency_s;
@@ -439,11 +454,44 @@ fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
     }
     // THEN the aligning solution's position σ carries the time offset's prior σ (0.1 s) times the
     // speed until the timing estimator has found the offset, and the flight's position NEES
-    // (expectation 3) stays near it whether or not the stamps are late (measured: medians 2.55 /
-    // 3.93 / 4.53, per seed 2.37 … 6.48; without the term on the same seeds 3.19 / 12.06 / 31.89),
+    // (expectation 3) stays near it whether or not the stamps are late (measured: medians 2.50 /
+    // 3.87 / 4.33, per seed 2.33 … 6.33; without the term on the same seeds 3.14 / 11.92 / 31.70),
     assert!(medians[0] < 3.5, "{medians:?}");
     assert!(medians[1] < 5.0, "{medians:?}");
     assert!(medians[2] < 6.0, "{medians:?}");
     // AND it does not make the solution under-confident (NEES well below 3) on any seed.
     assert!(lowest > 2.0, "{lowest}");
+}
+
+#[test]
+fn at_5_hz_a_late_gnss_is_modelled_from_the_start_of_the_time_offset_state() {
+    // GIVEN GNSS at 5 Hz stamped 0.2 s late (not told), the heading unknown: the bank aligns in
+    // about 10 s, its position 6 m behind along the track; the time-offset state starts at the
+    // hand-over (0.1 s prior σ) and nothing on the straight leg before the first turn (75 s)
+    // tells the offset from a position error,
+    let sc = s_turns_with_gnss(5.0, 0.2);
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let (mut nees, mut rms) = (Vec::new(), Vec::new());
+    for seed in 1..=5 {
+        let (sols, _) = fly_heading_unknown(&sc, &traj, &ImuSpec::mems_mid_grade(), seed);
+        nees.push(position_nees(&sols, &truth));
+        rms.push(horizontal_rms(&sols, &truth));
+    }
+    println!(
+        "5 Hz, 0.2 s late: position NEES per seed {:?}, horizontal RMS {:?} m",
+        nees.iter()
+            .map(|v| (v * 100.0).round() / 100.0)
+            .collect::<Vec<_>>(),
+        rms.iter()
+            .map(|v| (v * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>()
+    );
+    // THEN the state starts correlated with the position those fixes set (P_pδ = v·σ²): the
+    // position σ covers the offset until the turn and the first turn corrects position and offset
+    // together (measured: NEES median 3.77, per seed 2.84 … 6.81; horizontal RMS median 1.035 m,
+    // 0.969 … 2.487; with the state started uncorrelated 28.45 (8.59 … 52.28) and 1.907 m).
+    assert!(median(nees.clone()) < 5.0, "{nees:?}");
+    assert!(nees.iter().all(|v| *v > 2.0 && *v < 9.0), "{nees:?}");
+    assert!(median(rms.clone()) < 1.2, "{rms:?}");
 }

@@ -356,10 +356,12 @@ fn with_fixes_0_2_s_late_at_10_hz_the_time_offset_state_models_the_turns_from_th
     // (17 m/s², 33 °/s) was 0.5 m/s off; seeds 1, 4 and 10 converged only after 195 / 135 / 195 s
     // (steady yaw RMS 1.62 / 2.39 / 3.24°, 2–3 divergence inflations each), 12 of 31 runs of the
     // cell within the flight. With the velocity history: 14.4 / 9.6 / 14.2 s, 0.061 / 0.043 /
-    // 0.028°, no inflation; all 31 converge. Limits a little above the measured.
+    // 0.028°, no inflation; all 31 converge. Since the time-offset state starts correlated with the
+    // position the fixes set: 0.050 / 0.072 / 0.027° (seed 4 worse, the cell's median steady yaw
+    // RMS 0.055 → 0.037°, its mean 0.078 → 0.066°). Limits a little above the measured.
     let plan = mismatch_plan();
     let cell = "gnss.latency_s=0.2;gnss.rate_hz=10.0";
-    let limits = [(16.0, 0.08), (12.0, 0.06), (16.0, 0.04)];
+    let limits = [(16.0, 0.06), (12.0, 0.08), (16.0, 0.04)];
     for ((seed, s), (max_t, max_yaw)) in cell_scores(&plan, "gnss-rate-latency", cell, &[1, 4, 10])
         .into_iter()
         .zip(limits)

@@ -310,6 +310,8 @@ pub struct Eskf<const N: usize> {
     v_at_flush: Vector3<f64>,
     /// The velocity at every covariance epoch of the last 2 s (the time-offset state's model).
     hist: VelocityHistory,
+    /// The time offset's prior variance [s²], its ceiling (1 s² until a prior is set).
+    time_offset_prior_var: f64,
 }
 
 /// Low-pass time constant of [`Eskf`]'s kinematic acceleration [s].
@@ -409,6 +411,7 @@ impl<const N: usize> Eskf<N> {
             acc_n: Vector3::zeros(),
             v_at_flush: nav.v_n,
             hist: VelocityHistory::default(),
+            time_offset_prior_var: 1.0,
         };
         f.apply_floors();
         f
@@ -422,6 +425,8 @@ impl<const N: usize> Eskf<N> {
         }
         let c = idx::cal(N);
         self.set_uncorrelated_sigma(c, time_offset_s);
+        self.set_time_offset_prior(time_offset_s);
+        self.correlate_time_offset();
         if Self::HAS_LEVER {
             for k in c + 1..c + 4 {
                 self.set_uncorrelated_sigma(k, lever_m);
@@ -439,15 +444,51 @@ impl<const N: usize> Eskf<N> {
         }
     }
 
-    /// Starts the time-offset state (no-op without the calibration block): 1-σ `s` [s], uncorrelated
-    /// with the rest; the lever-arm states keep what they have.
+    /// Starts the time-offset state (no-op without the calibration block): 1-σ `s` [s], correlated
+    /// with the position as [`Self::correlate_time_offset`] says; the lever-arm states keep what
+    /// they have.
     pub fn set_time_offset_sigma(&mut self, s: f64) {
         if !Self::HAS_CAL {
             return;
         }
         self.flush_covariance();
         self.set_uncorrelated_sigma(idx::cal(N), s);
+        self.set_time_offset_prior(s);
+        self.correlate_time_offset();
         self.apply_floors();
+    }
+
+    /// A time-offset state started after fixes were applied without it: those fixes put the
+    /// position at p − v·δt (δt the unknown offset, as the measurement model of `measure.rs` has
+    /// it), so the position error is v·δt plus what it had: P_pδ = v·σ², P_pp grown by v·vᵀσ².
+    /// Without this the state starts uncorrelated, the fixes agree with the shifted position, and on
+    /// a straight leg nothing moves it: the mismatch study's 5 Hz flights with 0.2 s of untold
+    /// latency published a 0.4 m σ against 3–6 m of error until the first turn. The velocity's
+    /// a·δt is left out: started in a banked turn (a of 5–17 m/s²) it added up to 1.7 m/s of
+    /// velocity σ against RTK fixes, and the RTK banked-turn latency test then refused fixes and
+    /// inflated the covariance (seed 2: 2 refused, 1 inflation, largest yaw error 0.07 → 0.14°).
+    fn correlate_time_offset(&mut self) {
+        let c = idx::cal(N);
+        let var = self.p[(c, c)];
+        let mut j = SVector::<f64, N>::zeros();
+        j.fixed_rows_mut::<3>(idx::POS).copy_from(&self.nav.v_n);
+        // (j[c] = 0: the offset's own variance stays as set)
+        self.p += j * j.transpose() * var;
+        for k in 0..N {
+            self.p[(k, c)] += j[k] * var;
+            self.p[(c, k)] += j[k] * var;
+        }
+    }
+
+    /// A GNSS–IMU time offset is a constant of the installation: what is learned in flight only
+    /// narrows it, so no inflation or fading takes its σ past the prior it started from. Scaled
+    /// with the rest, a divergence inflation took it from 0.04 s to 0.4 s in the mismatch study's
+    /// ×100 turn-on bias cell (seed 2, the state started correlated), and the state then absorbed
+    /// the filter's errors (estimates of 1–2 s, the position 66 km off).
+    fn set_time_offset_prior(&mut self, s: f64) {
+        if s > 0.0 {
+            self.time_offset_prior_var = (s * s).min(1.0);
+        }
     }
 
     fn set_uncorrelated_sigma(&mut self, k: usize, s: f64) {
@@ -777,11 +818,13 @@ impl<const N: usize> Eskf<N> {
     }
 
     /// Caps each variance at what no aircraft state can be uncertain beyond (10 km, 300 m/s, 5 rad
-    /// of attitude, 10 °/s and 1 g of bias, a scale error of 1, 1 s of time offset, 10 m of lever arm),
+    /// of attitude, 10 °/s and 1 g of bias, a scale error of 1, the time offset's prior σ (at most
+    /// 1 s), 10 m of lever arm),
     /// scaling its row and column alike
     /// (P ← D·P·D, still positive definite). Repeated fading or divergence inflation could otherwise
     /// grow P without bound until the corrections overflow to non-finite states.
     fn apply_ceilings(&mut self) {
+        let time_offset_max_var = self.time_offset_prior_var;
         let mut cap = |base: usize, n: usize, max_var: f64| {
             for i in base..base + n {
                 let v = self.p[(i, i)];
@@ -804,7 +847,7 @@ impl<const N: usize> Eskf<N> {
             cap(idx::SA, 3, 1.0);
         }
         if Self::HAS_CAL {
-            cap(idx::cal(N), 1, 1.0);
+            cap(idx::cal(N), 1, time_offset_max_var);
             if Self::HAS_LEVER {
                 cap(idx::cal(N) + 1, 3, 100.0);
             }

@@ -500,3 +500,47 @@ fn a_latency_step_moves_out_of_the_time_offset_state_towards_zero_and_never_past
     let mut g = filter::<15>();
     assert_eq!(g.absorb_latency_step(-0.1), 0.0);
 }
+
+#[test]
+fn a_time_offset_state_started_in_motion_carries_what_the_earlier_fixes_put_in_the_state() {
+    // GIVEN a filter moving at (35, −20, 3) m/s and accelerating, whose position and velocity
+    // came from fixes applied without a time-offset state,
+    let mut f = filter::<16>();
+    f.acc_n = Vector3::new(1.0, -2.0, 0.5);
+    let p0 = f.p;
+    // WHEN the state starts with a 0.1 s prior σ,
+    f.set_time_offset_sigma(0.1);
+    // THEN it is correlated with the position error an offset δt left there, v·δt (P_pδ = v·σ²,
+    // the position block grown by v·vᵀσ²), and the rest is as it was (the velocity's a·δt left out),
+    let c = idx::cal(16);
+    let var = 0.01;
+    assert!((f.p[(c, c)] - var).abs() < 1e-15);
+    let v = f.nav.v_n;
+    for i in 0..3 {
+        assert!((f.p[(idx::POS + i, c)] - v[i] * var).abs() < 1e-12);
+        for j in 0..3 {
+            let dp = f.p[(idx::POS + i, idx::POS + j)] - p0[(idx::POS + i, idx::POS + j)];
+            assert!((dp - v[i] * v[j] * var).abs() < 1e-9, "{dp}");
+        }
+    }
+    for k in idx::VEL..c {
+        assert_eq!(f.p[(k, c)], 0.0, "row {k}");
+        for l in idx::VEL..c {
+            assert_eq!(f.p[(k, l)], p0[(k, l)]);
+        }
+    }
+    assert!(f.p.cholesky().is_some(), "positive definite");
+    // AND no divergence inflation takes the offset's σ past that prior (×100 twice), while the
+    // navigation states' σ grow as before.
+    let s_pos = f.std().pos_ned_m;
+    f.inflate_covariance(100.0);
+    f.inflate_covariance(100.0);
+    f.flush_covariance();
+    assert!(
+        (f.p[(c, c)].sqrt() - 0.1).abs() < 1e-12,
+        "{}",
+        f.p[(c, c)].sqrt()
+    );
+    assert!(f.std().pos_ned_m.x > 50.0 * s_pos.x);
+    assert!(f.p.cholesky().is_some(), "still positive definite");
+}
