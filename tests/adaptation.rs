@@ -374,6 +374,12 @@ fn s_turns_with_gnss(rate_hz: f64, latency_s: f64) -> Scenario {
     sc
 }
 
+/// `v` rounded to `decimals` places, for printing.
+fn rounded(v: &[f64], decimals: i32) -> Vec<f64> {
+    let k = 10f64.powi(decimals);
+    v.iter().map(|x| (x * k).round() / k).collect()
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -402,12 +408,8 @@ fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
         }
         println!(
             "GM σ {gm_sigma_m} m: position NEES per seed with the correlated error considered {:?}, without {:?}",
-            on.iter()
-                .map(|v| (v * 10.0).round() / 10.0)
-                .collect::<Vec<_>>(),
-            off.iter()
-                .map(|v| (v * 10.0).round() / 10.0)
-                .collect::<Vec<_>>()
+            rounded(&on, 1),
+            rounded(&off, 1)
         );
         runs.push((median(on.clone()), median(off.clone()), on, off));
     }
@@ -430,11 +432,9 @@ fn a_gnss_position_error_correlated_over_a_minute_enters_the_published_sigma() {
 fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
     // GIVEN GNSS at 1 Hz stamped 0, 0.1 or 0.2 s late (not told), the heading unknown: the bank
     // aligns for about 80–140 s with every fix v·δt along the track (3 m at 30 m/s and 0.1 s),
-    let mut sc = Scenario::builtin("s-turns").unwrap();
-    sc.gnss.rate_hz = 1.0;
     let (mut medians, mut lowest) = (Vec::new(), f64::INFINITY);
     for latency_s in [0.0, 0.1, 0.2] {
-        sc.gnss.latency_s = latency_s;
+        let sc = s_turns_with_gnss(1.0, latency_s);
         let traj = sc.trajectory().unwrap();
         let truth = truth_records(&traj);
         let nees: Vec<f64> = (1..=5)
@@ -445,9 +445,7 @@ fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
             .collect();
         println!(
             "1 Hz, {latency_s} s late: position NEES per seed {:?}",
-            nees.iter()
-                .map(|v| (v * 100.0).round() / 100.0)
-                .collect::<Vec<_>>()
+            rounded(&nees, 2)
         );
         lowest = nees.iter().copied().fold(lowest, f64::min);
         medians.push(median(nees));
@@ -456,9 +454,9 @@ fn an_untold_gnss_latency_enters_the_aligning_position_sigma() {
     // speed until the timing estimator has found the offset, and the flight's position NEES
     // (expectation 3) stays near it whether or not the stamps are late (measured: medians 2.50 /
     // 3.87 / 4.33, per seed 2.33 … 6.33; without the term on the same seeds 3.14 / 11.92 / 31.70),
-    assert!(medians[0] < 3.5, "{medians:?}");
-    assert!(medians[1] < 5.0, "{medians:?}");
-    assert!(medians[2] < 6.0, "{medians:?}");
+    assert!(medians[0] < 3.0, "{medians:?}");
+    assert!(medians[1] < 4.5, "{medians:?}");
+    assert!(medians[2] < 5.0, "{medians:?}");
     // AND it does not make the solution under-confident (NEES well below 3) on any seed.
     assert!(lowest > 2.0, "{lowest}");
 }
@@ -480,18 +478,14 @@ fn at_5_hz_a_late_gnss_is_modelled_from_the_start_of_the_time_offset_state() {
     }
     println!(
         "5 Hz, 0.2 s late: position NEES per seed {:?}, horizontal RMS {:?} m",
-        nees.iter()
-            .map(|v| (v * 100.0).round() / 100.0)
-            .collect::<Vec<_>>(),
-        rms.iter()
-            .map(|v| (v * 1000.0).round() / 1000.0)
-            .collect::<Vec<_>>()
+        rounded(&nees, 2),
+        rounded(&rms, 3)
     );
     // THEN the state starts correlated with the position those fixes set (P_pδ = v·σ²): the
     // position σ covers the offset until the turn and the first turn corrects position and offset
     // together (measured: NEES median 3.77, per seed 2.84 … 6.81; horizontal RMS median 1.035 m,
     // 0.969 … 2.487; with the state started uncorrelated 28.45 (8.59 … 52.28) and 1.907 m).
-    assert!(median(nees.clone()) < 5.0, "{nees:?}");
-    assert!(nees.iter().all(|v| *v > 2.0 && *v < 9.0), "{nees:?}");
+    assert!(median(nees.clone()) < 4.5, "{nees:?}");
+    assert!(nees.iter().all(|v| *v > 2.3 && *v < 8.0), "{nees:?}");
     assert!(median(rms.clone()) < 1.2, "{rms:?}");
 }

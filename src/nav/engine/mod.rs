@@ -643,7 +643,6 @@ impl Engine {
         self.adapter.scales()
     }
 
-    /// The vibration measured on the IMU stream (white-noise densities² per axis), once known.
     /// The variance of the GNSS position error that the receiver's velocity shows to be correlated
     /// over seconds, per NED axis [m²] (0 when `gnss.consider_correlated` is off).
     pub fn gnss_correlated_var_ned_m2(&self) -> Vector3<f64> {
@@ -659,6 +658,7 @@ impl Engine {
         self.gnss_corr.residual_velocity_offset_s()
     }
 
+    /// The vibration measured on the IMU stream (white-noise densities² per axis), once known.
     pub fn vibration(&self) -> Option<super::adapt::Vibration> {
         self.vib.measured()
     }

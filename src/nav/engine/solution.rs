@@ -100,7 +100,7 @@ impl Engine {
     /// is taken as known (no time-offset state configured) or the state estimates it; else the
     /// state's prior σ, or less once the timing estimator's offset is applied (its σ plus what is
     /// not yet applied of it).
-    pub fn untold_time_offset_sigma_s(&self) -> f64 {
+    fn untold_time_offset_sigma_s(&self) -> f64 {
         let c = &self.cfg.calib;
         if !(c.time_offset || c.time_offset_from_speed_mps.is_some()) {
             return 0.0;

@@ -81,13 +81,12 @@ impl Engine {
             self.cfg.gnss.velocity_time_offset_s,
         );
         self.last_gnss_t = Some(fix.t_s);
+        let off = self.velocity_time_offset_s();
         if let (true, Some(p), Some(v)) = (self.cfg.gnss.consider_correlated, &fix.pos, &fix.v_n) {
             let std_v = self.gnss_sigmas(&fix).1;
-            let off = self.velocity_time_offset_s();
             self.gnss_corr.push(raw_fix.t_s, p, v, &std_v, off);
         }
         // Position and velocity each go to the time line at their own time of validity.
-        let off = self.velocity_time_offset_s();
         if off != 0.0 && fix.v_n.is_some() {
             let vel = GnssFix {
                 t_s: fix.t_s + off,

@@ -76,12 +76,7 @@ impl<const N: usize> Eskf<N> {
         let c_nb = self.nav.q_nb.to_rotation_matrix().into_inner();
         let e = EarthAt::new(&self.nav.pos);
         let l_n = c_nb * self.lever(lever_arm_b);
-        let mut dlon = meas.lon_rad - self.nav.pos.lon_rad;
-        if dlon > std::f64::consts::PI {
-            dlon -= 2.0 * std::f64::consts::PI;
-        } else if dlon < -std::f64::consts::PI {
-            dlon += 2.0 * std::f64::consts::PI;
-        }
+        let dlon = crate::nav::earth::lon_diff_rad(meas.lon_rad, self.nav.pos.lon_rad);
         Vector3::new(
             (meas.lat_rad - self.nav.pos.lat_rad) * e.rm_h,
             dlon * e.rn_h * e.cos_lat,
