@@ -524,6 +524,16 @@ fn post_smooths_a_30_s_outage_in_a_turn_to_a_fraction_of_the_forward_drift() {
                 .unwrap()
                 .len();
             assert_eq!(sbet, rows as u64 * 136);
+            // The scratch copies of the IMU log and of each pass's solutions are gone.
+            for out in ["post", "post2"] {
+                let left: Vec<_> = std::fs::read_dir(d.join(out))
+                    .unwrap()
+                    .filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.ends_with(".spill"))
+                    .collect();
+                assert!(left.is_empty(), "{out}: scratch files left: {left:?}");
+            }
         }
     }
 }

@@ -9,7 +9,10 @@
 //!    the heading given and the solution CSV written at every sample: with the IMU parsed and the
 //!    solution written on threads of their own (the default, src/cli/pipeline.rs), and all on one
 //!    thread (`--single-thread`).
-//! 3. Peak memory of `navfuse replay` on a log and on one four times as long, each in a child process.
+//! 3. `navfuse post` end to end on the same logs (forward pass, backward pass, the smoothed CSV, SBET
+//!    and smrmsg at every sample), in a child process.
+//! 4. Peak memory of `navfuse replay` on a log and on one six times as long (an hour with the default
+//!    600 s), and of `navfuse post` on the long one, each in a child process.
 
 use super::files::{create, peak_rss_kib};
 use navfuse::eval::flight::{engine_config_for_sim, run_flight};
@@ -72,6 +75,47 @@ fn child_replay(dir: &Path, extra: &[&std::ffi::OsStr]) -> anyhow::Result<(f64, 
     ))
 }
 
+/// The long flight of the memory figures, in multiples of `--seconds` (the default 600 s: one hour).
+const LONG: f64 = 6.0;
+
+/// Runs `navfuse post` on the logs in `dir` with `config` in a child process and returns the
+/// (IMU samples/s, peak RSS KiB) it reports.
+fn child_post(dir: &Path, config: &Path) -> anyhow::Result<(f64, u64)> {
+    let out = std::process::Command::new(std::env::current_exe()?)
+        .args(["post", "--config"])
+        .arg(config)
+        .arg("--imu")
+        .arg(dir.join("imu.csv"))
+        .arg("--gnss")
+        .arg(dir.join("gnss.csv"))
+        .arg("--out")
+        .arg(dir.join("post"))
+        .output()?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "child post failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    // "  N IMU samples/s over all passes; peak memory M KiB"
+    let line = text
+        .lines()
+        .find(|l| l.contains("IMU samples/s over all passes"))
+        .ok_or_else(|| anyhow::anyhow!("child post printed no throughput line"))?;
+    let num = |after: &str| -> Option<f64> {
+        line.split(after)
+            .next()?
+            .split_whitespace()
+            .last()?
+            .parse()
+            .ok()
+    };
+    let rate = num(" IMU samples/s").unwrap_or(f64::NAN);
+    let rss = num(" KiB").unwrap_or(0.0) as u64;
+    Ok((rate, rss))
+}
+
 pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     let repeat = repeat.max(1);
     println!(
@@ -91,6 +135,11 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     let mut calib = given;
     calib.calib.time_offset = true;
     calib.calib.lever_arm = true;
+    // The configuration the end-to-end replays below read (as `navfuse sim --heading given` writes
+    // it, the true initial heading): their ratio to the engine is taken against this row.
+    let yaw_deg = f.traj.truth[0].euler.z.to_degrees();
+    let replay_cfg = super::sim_cmd::config_for(&sc, Some(yaw_deg))?;
+    let as_replayed = replay_cfg.to_engine()?;
     let t0 = f.traj.truth[0].t_s;
     let mut engine_given = f64::NAN;
     for (label, cfg) in [
@@ -98,6 +147,7 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         ("heading unknown", &unknown),
         ("given, 15 states", &plain),
         ("given, both calib", &calib),
+        ("replay's config", &as_replayed),
     ] {
         let mut rates = Vec::new();
         for _ in 0..repeat {
@@ -109,7 +159,8 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
             rates.push(sum.engine.imu_samples as f64 / wall);
         }
         let m = median(rates.clone());
-        if label == "heading given" {
+        // The end-to-end ratios are to the engine on the very configuration the replays read.
+        if label == "replay's config" {
             engine_given = m;
         }
         println!(
@@ -140,12 +191,8 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
     );
     // End to end as a user runs it: the flight's config with the true initial heading, the solution
     // CSV written at every IMU sample.
-    let yaw_deg = f.traj.truth[0].euler.z.to_degrees();
     let cfg_path = dir.join("given.toml");
-    std::fs::write(
-        &cfg_path,
-        toml::to_string_pretty(&super::sim_cmd::config_for(&sc, Some(yaw_deg))?)?,
-    )?;
+    std::fs::write(&cfg_path, toml::to_string_pretty(&replay_cfg)?)?;
     let sol_path = dir.join("solution.csv");
     // Parsing and writing on threads of their own (the default), then all on the navigation
     // thread (`--single-thread`, one core's figure).
@@ -167,14 +214,27 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         }
         let m = median(out_rates);
         println!(
-            "  replay from CSV (heading given), solution CSV at every sample, {label:<11}: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone (heading given, {:.3} µs)",
+            "  replay from CSV (heading given), solution CSV at every sample, {label:<11}: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone (the replay's config, {:.3} µs)",
             1e6 / m,
             engine_given / m,
             1e6 / engine_given
         );
     }
+    // `navfuse post` (forward, backward, the smoothed CSV, SBET and smrmsg at every sample) on the
+    // same logs and config.
+    let mut post_rates = Vec::new();
+    for _ in 0..repeat {
+        let (r, _) = child_post(&dir, &cfg_path)?;
+        post_rates.push(r);
+    }
+    let m = median(post_rates);
+    println!(
+        "  post from CSV (heading given), forward + backward + smoothed CSV, SBET and smrmsg at every sample: median {m:>10.0} IMU samples/s = {:.3} µs per sample, {:.2}× the engine alone",
+        1e6 / m,
+        engine_given / m
+    );
     drop(f);
-    let (_, f4) = bench_flight(4.0 * seconds, 200.0)?;
+    let (_, f4) = bench_flight(LONG * seconds, 200.0)?;
     let dir4 = dir.join("x4");
     std::fs::create_dir_all(&dir4)?;
     write_logs(&dir4, &f4)?;
@@ -186,9 +246,21 @@ pub fn bench(seconds: f64, repeat: usize) -> anyhow::Result<()> {
         rss1,
         seconds,
         rss4,
-        4.0 * seconds,
+        LONG * seconds,
         n4,
         rss4 as f64 / rss1.max(1) as f64
+    );
+    std::fs::write(
+        dir4.join("given.toml"),
+        toml::to_string_pretty(&super::sim_cmd::config_for(&sc, Some(yaw_deg))?)?,
+    )?;
+    let (post_rate4, post_rss4) = child_post(&dir4, &dir4.join("given.toml"))?;
+    println!(
+        "  peak memory of `navfuse post` for {:.0} s: {} KiB ({:.0} MiB; {:.0} IMU samples/s)",
+        LONG * seconds,
+        post_rss4,
+        post_rss4 as f64 / 1024.0,
+        post_rate4
     );
     let _ = std::fs::remove_dir_all(&dir);
     println!(

@@ -14,6 +14,7 @@ mod post_cmd;
 mod post_report;
 mod replay_cmd;
 mod sim_cmd;
+mod spill;
 mod study_cmd;
 
 use clap::{Parser, Subcommand};

@@ -78,7 +78,30 @@ impl<T> Iterator for ReadAhead<T> {
     }
 }
 
-/// Writes solution rows on a thread of its own.
+/// What a [`WriteBehind`] thread does with each solution.
+pub trait Sink: Send + 'static {
+    fn put(&mut self, s: &Solution) -> std::io::Result<()>;
+    /// After the last solution.
+    fn finish(&mut self) -> std::io::Result<()>;
+}
+
+/// One solution CSV row per solution (`write_solution_row`).
+struct CsvSink<W> {
+    w: W,
+    calib: bool,
+}
+
+impl<W: Write + Send + 'static> Sink for CsvSink<W> {
+    fn put(&mut self, s: &Solution) -> std::io::Result<()> {
+        write_solution_row(&mut self.w, s, self.calib)
+    }
+    fn finish(&mut self) -> std::io::Result<()> {
+        self.w.flush()
+    }
+}
+
+/// Hands solutions to a [`Sink`] on a thread of its own; it stops at its first error, which
+/// [`WriteBehind::finish`] returns.
 pub struct WriteBehind {
     tx: Option<SyncSender<Vec<Solution>>>,
     batch: Vec<Solution>,
@@ -87,15 +110,19 @@ pub struct WriteBehind {
 
 impl WriteBehind {
     /// `w` gets one row per solution pushed (`write_solution_row`), then is flushed.
-    pub fn new<W: Write + Send + 'static>(mut w: W, calib: bool) -> Self {
+    pub fn new<W: Write + Send + 'static>(w: W, calib: bool) -> Self {
+        Self::with(CsvSink { w, calib })
+    }
+
+    pub fn with<S: Sink>(mut sink: S) -> Self {
         let (tx, rx) = sync_channel::<Vec<Solution>>(DEPTH);
         let handle = std::thread::spawn(move || -> std::io::Result<()> {
             for b in rx {
                 for s in &b {
-                    write_solution_row(&mut w, s, calib)?;
+                    sink.put(s)?;
                 }
             }
-            w.flush()
+            sink.finish()
         });
         WriteBehind {
             tx: Some(tx),

@@ -3,7 +3,9 @@
 //! its smrmsg accuracy file (src/sensors/sbet.rs). Scores both against a reference when given.
 
 use super::files::{create, open, read_truth};
+use super::pipeline::WriteBehind;
 use super::post_report;
+use super::spill::{Spill, SpillWriter, Tee};
 use anyhow::Context;
 use nalgebra::Vector3;
 use navfuse::config::Config;
@@ -13,9 +15,13 @@ use navfuse::nav::eskf::{UpdateReport, euler_std_from_phi_cov};
 use navfuse::nav::smoother::{SmoothedRun, apply, correction_at};
 use navfuse::nav::{Engine, Solution};
 use navfuse::replay::{self, OutagePlan};
-use navfuse::sensors::logs::{GnssLogReader, ImuLogReader, solution_header, write_solution_row};
+use navfuse::sensors::logs::{
+    GnssLogReader, ImuLogReader, ImuRecord, solution_header, write_solution_row,
+};
 use navfuse::sensors::sbet;
-use std::io::Write;
+use navfuse::sensors::table::RowError;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -51,6 +57,74 @@ impl Decimator {
             t
         };
         true
+    }
+}
+
+/// A solution CSV with its decimation.
+struct CsvOut {
+    w: BufWriter<File>,
+    calib: bool,
+    dec: Decimator,
+}
+
+impl CsvOut {
+    fn put(&mut self, s: &Solution) -> std::io::Result<()> {
+        if self.dec.due(s.t_s) {
+            write_solution_row(&mut self.w, s, self.calib)?;
+        }
+        Ok(())
+    }
+}
+
+/// A pass's forward solutions into their scratch copy and, in the first pass, forward.csv.
+struct ForwardSink {
+    csv: Option<CsvOut>,
+    spill: SpillWriter<Solution>,
+}
+
+impl super::pipeline::Sink for ForwardSink {
+    fn put(&mut self, s: &Solution) -> std::io::Result<()> {
+        self.spill.push(s);
+        match &mut self.csv {
+            Some(c) => c.put(s),
+            None => Ok(()),
+        }
+    }
+    fn finish(&mut self) -> std::io::Result<()> {
+        self.spill.finish();
+        match &mut self.csv {
+            Some(c) => c.w.flush(),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The smoothed outputs, written on a thread of their own ([`WriteBehind`]): every smoothed solution
+/// comes in (the SBET's acceleration differences the previous one), the decimated ones go out.
+struct SmoothedSink {
+    csv: CsvOut,
+    sbet: BufWriter<File>,
+    smrmsg: BufWriter<File>,
+    prev: Option<Solution>,
+}
+
+impl super::pipeline::Sink for SmoothedSink {
+    fn put(&mut self, s: &Solution) -> std::io::Result<()> {
+        if self.csv.dec.due(s.t_s) {
+            write_solution_row(&mut self.csv.w, s, self.csv.calib)?;
+            sbet::write_record(
+                &mut self.sbet,
+                &sbet::Record::from_solution(s, self.prev.as_ref()),
+            )?;
+            sbet::write_accuracy(&mut self.smrmsg, s)?;
+        }
+        self.prev = Some(*s);
+        Ok(())
+    }
+    fn finish(&mut self) -> std::io::Result<()> {
+        self.csv.w.flush()?;
+        self.sbet.flush()?;
+        self.smrmsg.flush()
     }
 }
 
@@ -139,6 +213,8 @@ enum Source {
         imu: PathBuf,
         gnss: PathBuf,
         opts: Box<replay::ReplayOptions>,
+        /// The parsed IMU log the first pass left for the later ones.
+        imu_spill: Option<Spill<ImuItem>>,
     },
     Recording {
         fuser: Box<navfuse::fuse::fuser::FuserConfig>,
@@ -146,21 +222,59 @@ enum Source {
     },
 }
 
+type ImuItem = Result<ImuRecord, RowError>;
+
+/// Names the scratch files (src/cli/spill.rs) in the output directory.
+struct Scratch {
+    dir: PathBuf,
+    n: u32,
+}
+
+impl Scratch {
+    fn next(&mut self, what: &str) -> PathBuf {
+        self.n += 1;
+        self.dir.join(format!(
+            ".navfuse-post-{}-{}-{what}.spill",
+            std::process::id(),
+            self.n
+        ))
+    }
+}
+
 /// One forward pass with the smoother's record: the backward passes, the duration [s], the IMU
-/// samples used, the solutions produced and the correlated GNSS error's variance at the end (NED
-/// [m²], [`navfuse::nav::gnss_corr`]). Each solution goes to `on` (with its update reports) as
-/// it comes and is not kept: what stays in memory is the smoother's record, per covariance epoch.
-type PassOut = (Vec<SmoothedRun>, f64, u64, u64, Vector3<f64>);
+/// samples used, the correlated GNSS error's variance at the end (NED [m²],
+/// [`navfuse::nav::gnss_corr`]) and the forward solutions in a scratch file. Each solution also
+/// goes to `on` (with its update reports) as it comes: what stays in memory is the smoother's
+/// record, per covariance epoch. `keep_input`: the first pass over CSV logs leaves the parsed IMU
+/// log for a later pass.
+struct PassOut {
+    runs: Vec<SmoothedRun>,
+    duration_s: f64,
+    imu_samples: u64,
+    corr_var_ned_m2: Vector3<f64>,
+    solutions: Spill<Solution>,
+}
 
 fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
-    src: &Source,
+    src: &mut Source,
     ecfg: navfuse::nav::EngineConfig,
+    scratch: &mut Scratch,
+    keep_input: bool,
+    forward_csv: Option<CsvOut>,
     mut on: F,
 ) -> anyhow::Result<PassOut> {
-    let mut n_sol = 0u64;
+    let sol_path = scratch.next("solutions");
+    let (solutions, spill) = Spill::<Solution>::create(&sol_path)
+        .with_context(|| format!("cannot create {}", sol_path.display()))?;
+    // The scratch copy and the forward CSV are written on a thread of their own
+    // (src/cli/pipeline.rs); a write error comes back when the pass is over.
+    let mut behind = WriteBehind::with(ForwardSink {
+        csv: forward_csv,
+        spill,
+    });
     let mut err: Option<anyhow::Error> = None;
     let mut each = |s: &Solution, reps: &[UpdateReport]| {
-        n_sol += 1;
+        behind.push(s);
         if err.is_none() {
             if let Err(e) = on(s, reps) {
                 err = Some(e);
@@ -168,15 +282,46 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
         }
     };
     let out = match src {
-        Source::Csv { imu, gnss, opts } => {
-            let imu_r = ImuLogReader::new(open(imu)?)
-                .with_context(|| format!("reading {}", imu.display()))?;
-            // Parsed ahead on a thread of its own, as in `navfuse replay` (src/cli/pipeline.rs).
-            let imu_r = super::pipeline::read_ahead(imu_r);
+        Source::Csv {
+            imu,
+            gnss,
+            opts,
+            imu_spill,
+        } => {
             let gnss_r = GnssLogReader::new(open(gnss)?)
                 .with_context(|| format!("reading {}", gnss.display()))?;
             let mut engine = Engine::new(ecfg);
-            let sum = replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?;
+            let sum = match imu_spill {
+                // A later pass reads the records the first one parsed.
+                Some(sp) => {
+                    let imu_r = sp.read().context("the IMU log's scratch copy")?.map(|r| {
+                        r.unwrap_or_else(|e| {
+                            Err(RowError {
+                                line: 0,
+                                msg: format!("reading the IMU log's scratch copy back: {e}"),
+                            })
+                        })
+                    });
+                    replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?
+                }
+                None => {
+                    let imu_r = ImuLogReader::new(open(imu)?)
+                        .with_context(|| format!("reading {}", imu.display()))?;
+                    // Parsed ahead on a thread of its own, as in `navfuse replay`
+                    // (src/cli/pipeline.rs), and copied there into a scratch file for a later pass.
+                    if keep_input {
+                        let path = scratch.next("imu");
+                        let (sp, w) = Spill::create(&path)
+                            .with_context(|| format!("cannot create {}", path.display()))?;
+                        *imu_spill = Some(sp);
+                        let imu_r = super::pipeline::read_ahead(Tee::new(imu_r, w));
+                        replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?
+                    } else {
+                        let imu_r = super::pipeline::read_ahead(imu_r);
+                        replay::run(&mut engine, imu_r, gnss_r, opts, &mut each)?
+                    }
+                }
+            };
             let runs = engine.finish_smoother();
             let corr = engine.gnss_correlated_var_ned_m2();
             (runs, sum.duration_s(), sum.engine.imu_samples, corr)
@@ -207,7 +352,14 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
     if let Some(e) = err {
         return Err(e);
     }
-    Ok((out.0, out.1, out.2, n_sol, out.3))
+    behind.finish().context("writing forward.csv")?;
+    Ok(PassOut {
+        runs: out.0,
+        duration_s: out.1,
+        imu_samples: out.2,
+        corr_var_ned_m2: out.3,
+        solutions,
+    })
 }
 
 pub fn run(a: PostArgs) -> anyhow::Result<()> {
@@ -252,6 +404,7 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
                     imu: imu.clone(),
                     gnss: gnss.clone(),
                     opts,
+                    imu_spill: None,
                 },
             )
         }
@@ -297,8 +450,8 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut wf = create(&a.out.join("forward.csv"))?;
     let mut ws = create(&a.out.join("smoothed.csv"))?;
-    let mut wsbet = create(&a.out.join("trajectory.sbet"))?;
-    let mut wsmr = create(&a.out.join("trajectory.smrmsg"))?;
+    let wsbet = create(&a.out.join("trajectory.sbet"))?;
+    let wsmr = create(&a.out.join("trajectory.smrmsg"))?;
     let calib_cols = cfg.calibration_states();
     writeln!(wf, "{}", solution_header(calib_cols))?;
     writeln!(ws, "{}", solution_header(calib_cols))?;
@@ -329,78 +482,103 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
     // MAX_CARRY_BACK_S of them: a flight that never aligns keeps nothing per sample either.
     let mut prefix: Vec<Solution> = Vec::new();
     let mut prefix_dropped = false;
-    let mut dec = Decimator {
-        period,
-        next: f64::NEG_INFINITY,
+    let mut scratch = Scratch {
+        dir: a.out.clone(),
+        n: 0,
     };
-    let (runs, duration_s, imu_samples, _, mut corr) = pass(&src, ecfg, |f, reps| {
-        if !prefix_dropped && prefix.last().is_none_or(|p| p.filter_step.is_none()) {
-            if prefix
-                .first()
-                .is_some_and(|p| f.t_s - p.t_s > MAX_CARRY_BACK_S)
-            {
-                prefix_dropped = true;
-                prefix = Vec::new();
-            } else {
-                prefix.push(*f);
+    let heading_unknown = matches!(
+        ecfg.init.method,
+        navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Unknown(_))
+    );
+    let forward_csv = CsvOut {
+        w: wf,
+        calib: calib_cols,
+        dec: Decimator {
+            period,
+            next: f64::NEG_INFINITY,
+        },
+    };
+    let first = pass(
+        &mut src,
+        ecfg,
+        &mut scratch,
+        heading_unknown,
+        Some(forward_csv),
+        |f, reps| {
+            if !prefix_dropped && prefix.last().is_none_or(|p| p.filter_step.is_none()) {
+                if prefix
+                    .first()
+                    .is_some_and(|p| f.t_s - p.t_s > MAX_CARRY_BACK_S)
+                {
+                    prefix_dropped = true;
+                    prefix = Vec::new();
+                } else {
+                    prefix.push(*f);
+                }
             }
-        }
-        if dec.due(f.t_s) {
-            write_solution_row(&mut wf, f, calib_cols)?;
-        }
-        if let Some(c) = cmp_f.as_mut() {
-            c.push(&at(f));
-        }
-        if let Some(o) = fwd_out.as_mut() {
-            o.push(&at(f), reps);
-        }
-        trace.push_forward(f, err_ned(f).map(|x| x.0.x.hypot(x.0.y)));
-        Ok(())
-    })?;
+            if let Some(c) = cmp_f.as_mut() {
+                c.push(&at(f));
+            }
+            if let Some(o) = fwd_out.as_mut() {
+                o.push(&at(f), reps);
+            }
+            trace.push_forward(f, err_ned(f).map(|x| x.0.x.hypot(x.0.y)));
+            Ok(())
+        },
+    )?;
     // With the heading unknown at the start, the first pass smooths only from the alignment's end.
     // The heading there is then known to the smoothed σ: carried back to the start through the
     // bias-corrected gyro, it lets a second pass start the filter at once with it, and that pass's
     // smoothing covers the whole flight.
-    let (mut final_cfg, mut final_runs) = (ecfg, runs);
-    if let navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Unknown(_)) =
-        ecfg.init.method
-    {
-        if let Some((yaw_rad, sigma_rad)) = start_heading(&prefix, &final_runs) {
+    let (duration_s, imu_samples) = (first.duration_s, first.imu_samples);
+    let mut fin = first;
+    if heading_unknown {
+        if let Some((yaw_rad, sigma_rad)) = start_heading(&prefix, &fin.runs) {
             let mut e2 = ecfg;
             e2.init.method =
                 navfuse::nav::engine::InitMethod::Level(navfuse::nav::engine::YawInit::Given {
                     yaw_rad,
                     sigma_rad,
                 });
-            let (r2, _, _, _, c2) = pass(&src, e2, |_, _| Ok(()))?;
-            corr = c2;
+            // The first pass's scratch copy of the solutions goes when this one replaces it.
+            fin = pass(&mut src, e2, &mut scratch, false, None, |_, _| Ok(()))?;
             println!(
                 "  heading at the start from the first pass's smoothed solution: {:.3}° ± {:.3}°; second pass from the start with it",
                 yaw_rad.to_degrees(),
                 sigma_rad.to_degrees()
             );
-            (final_cfg, final_runs) = (e2, r2);
         }
     }
     drop(prefix);
-    // The output pass: the final pass once more (deterministic: the same solutions at the same
-    // filter steps), each solution smoothed as it comes — so that no pass keeps the flight's
-    // solutions in memory.
-    let mut prev_sm: Option<Solution> = None;
-    let mut dec = Decimator {
-        period,
-        next: f64::NEG_INFINITY,
-    };
-    let (again, _, _, n_smoothed, _) = pass(&src, final_cfg, |f, _| {
-        let s = smoothed(f, &final_runs, &corr);
-        if dec.due(s.t_s) {
-            write_solution_row(&mut ws, &s, calib_cols)?;
-            sbet::write_record(
-                &mut wsbet,
-                &sbet::Record::from_solution(&s, prev_sm.as_ref()),
-            )?;
-            sbet::write_accuracy(&mut wsmr, &s)?;
-        }
+    if let Source::Csv { imu_spill, .. } = &mut src {
+        *imu_spill = None;
+    }
+    let (final_runs, corr) = (&fin.runs, &fin.corr_var_ned_m2);
+    // The output pass: the final pass's forward solutions read back from their scratch file, each
+    // smoothed as it comes — so that no pass keeps the flight's solutions in memory.
+    let mut n_smoothed = 0u64;
+    let mut ws_behind = WriteBehind::with(SmoothedSink {
+        csv: CsvOut {
+            w: ws,
+            calib: calib_cols,
+            dec: Decimator {
+                period,
+                next: f64::NEG_INFINITY,
+            },
+        },
+        sbet: wsbet,
+        smrmsg: wsmr,
+        prev: None,
+    });
+    for f in fin
+        .solutions
+        .read()
+        .context("the forward solutions' scratch copy")?
+    {
+        let f = f.context("reading the forward solutions' scratch copy back")?;
+        n_smoothed += 1;
+        let s = smoothed(&f, final_runs, corr);
+        ws_behind.push(&s);
         let err = err_ned(&s);
         trace.push_smoothed(
             &s,
@@ -420,19 +598,12 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
                 w3.inside += 1;
             }
         }
-        prev_sm = Some(s);
-        Ok(())
-    })?;
-    let epochs = |r: &[SmoothedRun]| r.iter().map(|x| x.epochs.len()).collect::<Vec<_>>();
-    if epochs(&again) != epochs(&final_runs) {
-        anyhow::bail!(
-            "the output pass did not repeat the smoothed pass (a bug: the engine is not deterministic)"
-        );
     }
+    drop(fin.solutions);
+    ws_behind
+        .finish()
+        .context("writing smoothed.csv, trajectory.sbet or trajectory.smrmsg")?;
     let t_all = t0.elapsed().as_secs_f64();
-    for w in [&mut wf, &mut ws, &mut wsbet, &mut wsmr] {
-        w.flush().context("writing the output")?;
-    }
     let mut summary = String::new();
     macro_rules! say {
         ($($arg:tt)*) => {{
@@ -450,6 +621,11 @@ pub fn run(a: PostArgs) -> anyhow::Result<()> {
         final_runs.iter().map(|r| r.epochs.len()).sum::<usize>(),
         final_runs.len(),
         t_all
+    );
+    say!(
+        "  {:.0} IMU samples/s over all passes; peak memory {} KiB",
+        imu_samples as f64 / t_all.max(1e-9),
+        super::files::peak_rss_kib().unwrap_or(0)
     );
     say!(
         "  wrote {}/forward.csv, smoothed.csv, trajectory.sbet, trajectory.smrmsg, track.geojson, track.kml, report.html",

@@ -226,7 +226,7 @@ impl Default for AdaptConfig {
 }
 
 /// The scales in force, as reported.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NoiseScales {
     /// The last fading factor applied to the covariance (1: none).
     pub fading: f64,

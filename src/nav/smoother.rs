@@ -49,7 +49,7 @@ struct Epoch<const N: usize> {
 /// Collects what the backward pass needs while the filter runs forward.
 #[derive(Debug, Clone)]
 pub struct RtsRecorder<const N: usize> {
-    epochs: Vec<Epoch<N>>,
+    epochs: Chunked<Epoch<N>>,
     steps: u64,
     merge_next: bool,
     max_segment_s: f64,
@@ -75,6 +75,55 @@ pub struct SmoothedEpoch {
 pub struct SmoothedRun {
     pub run: u32,
     pub epochs: Vec<SmoothedEpoch>,
+}
+
+/// Epochs per chunk of the record (≈ 1.5 MB with 16 states).
+const CHUNK: usize = 256;
+
+/// A growing sequence stored in fixed chunks: pushing never moves what is stored (a `Vec` of
+/// 6 kB epochs copies the whole record at each doubling and briefly holds it twice).
+#[derive(Debug, Clone)]
+struct Chunked<T> {
+    chunks: Vec<Vec<T>>,
+    len: usize,
+}
+
+impl<T> Chunked<T> {
+    fn with_first(x: T) -> Self {
+        let mut c = Vec::with_capacity(CHUNK);
+        c.push(x);
+        Chunked {
+            chunks: vec![c],
+            len: 1,
+        }
+    }
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn push(&mut self, x: T) {
+        match self.chunks.last_mut() {
+            Some(c) if c.len() < CHUNK => c.push(x),
+            _ => {
+                let mut c = Vec::with_capacity(CHUNK);
+                c.push(x);
+                self.chunks.push(c);
+            }
+        }
+        self.len += 1;
+    }
+    fn last(&self) -> Option<&T> {
+        self.chunks.last().and_then(|c| c.last())
+    }
+    fn last_mut(&mut self) -> Option<&mut T> {
+        self.chunks.last_mut().and_then(|c| c.last_mut())
+    }
+}
+
+impl<T> std::ops::Index<usize> for Chunked<T> {
+    type Output = T;
+    fn index(&self, i: usize) -> &T {
+        &self.chunks[i / CHUNK][i % CHUNK]
+    }
 }
 
 fn boxminus<const N: usize>(a: &Nominal, b: &Nominal) -> SVector<f64, N> {
@@ -110,7 +159,7 @@ impl<const N: usize> RtsRecorder<N> {
     /// Starts at the filter's initial state.
     pub fn new(nom: Nominal, p: &SMatrix<f64, N, N>, max_segment_s: f64) -> Self {
         RtsRecorder {
-            epochs: vec![Epoch {
+            epochs: Chunked::with_first(Epoch {
                 step: 0,
                 t_s: nom.nav.t_s,
                 phi: SMatrix::identity(),
@@ -118,7 +167,7 @@ impl<const N: usize> RtsRecorder<N> {
                 nom_pred: nom,
                 p_post: Some(*p),
                 nom_post: Some(nom),
-            }],
+            }),
             steps: 0,
             merge_next: false,
             max_segment_s,

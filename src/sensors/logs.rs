@@ -13,7 +13,7 @@ use nalgebra::Vector3;
 use std::io::{BufRead, Write};
 
 /// One row of an IMU log.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ImuRecord {
     /// Rates at `t_s`, held until the next sample (FORMATS.md).
     Rate {

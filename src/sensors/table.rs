@@ -9,7 +9,7 @@
 use std::io::BufRead;
 
 /// A problem with one row; the reader goes on with the next.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
 #[error("line {line}: {msg}")]
 pub struct RowError {
     pub line: u64,

@@ -120,7 +120,7 @@ struct Model {
 }
 
 /// The composite estimate.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GsfYaw {
     pub yaw_rad: f64,
     pub var_rad2: f64,

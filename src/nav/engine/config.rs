@@ -202,7 +202,7 @@ impl Default for CalibStates {
 }
 
 /// The calibration states' estimate, as published: the total time offset and lever arm in force.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CalibEstimate {
     /// The state's time offset: a fix applied at t describes t − this [s].
     pub time_offset_s: f64,
@@ -313,7 +313,7 @@ impl EngineConfig {
 }
 
 /// The solution at one IMU time.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Solution {
     pub t_s: f64,
     pub mode: Mode,

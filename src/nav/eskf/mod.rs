@@ -79,7 +79,7 @@ pub mod idx {
 }
 
 /// Estimated IMU errors (body frame) and, with the calibration states, the installation's.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct SensorErrors {
     pub bg_b: Vector3<f64>,
     pub ba_b: Vector3<f64>,
