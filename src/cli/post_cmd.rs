@@ -5,13 +5,15 @@
 use super::files::{create, open, read_truth};
 use super::pipeline::WriteBehind;
 use super::post_report;
-use super::spill::{Spill, SpillWriter, Tee};
+use super::spill::{FileEpochStore, Spill, SpillWriter, Tee};
 use anyhow::Context;
 use nalgebra::Vector3;
 use navfuse::config::Config;
 use navfuse::eval::compare::{Comparer, Estimate, epoch_error};
 use navfuse::eval::outage::OutageScorer;
+use navfuse::nav::engine::StoreFactory;
 use navfuse::nav::eskf::{UpdateReport, euler_std_from_phi_cov};
+use navfuse::nav::smoother::EpochStore;
 use navfuse::nav::smoother::{SmoothedRun, apply, correction_at};
 use navfuse::nav::{Engine, Solution};
 use navfuse::replay::{self, OutagePlan};
@@ -23,6 +25,8 @@ use navfuse::sensors::table::RowError;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 pub struct PostArgs {
@@ -272,6 +276,18 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
         csv: forward_csv,
         spill,
     });
+    // The smoother's record keeps its older chunks in scratch files too (one per filter run).
+    let record_base = scratch.next("record");
+    let record_error: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+    let store = {
+        let (base, error) = (record_base.clone(), record_error.clone());
+        let runs = AtomicU32::new(0);
+        StoreFactory(Arc::new(move || {
+            let k = runs.fetch_add(1, Ordering::Relaxed);
+            let path = base.with_extension(format!("{k}.spill"));
+            Box::new(FileEpochStore::create(&path, error.clone())) as Box<dyn EpochStore>
+        }))
+    };
     let mut err: Option<anyhow::Error> = None;
     let mut each = |s: &Solution, reps: &[UpdateReport]| {
         behind.push(s);
@@ -291,6 +307,7 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
             let gnss_r = GnssLogReader::new(open(gnss)?)
                 .with_context(|| format!("reading {}", gnss.display()))?;
             let mut engine = Engine::new(ecfg);
+            engine.set_smoother_store(store);
             let sum = match imu_spill {
                 // A later pass reads the records the first one parsed.
                 Some(sp) => {
@@ -330,6 +347,7 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
             let mut f = fuser.as_ref().clone();
             f.engine = ecfg;
             let mut fu = navfuse::fuse::fuser::Fuser::new(f);
+            fu.engine_mut().set_smoother_store(store);
             fu.keep_solutions();
             let mut out = Vec::new();
             let (mut first, mut last) = (None, 0.0);
@@ -353,6 +371,9 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
         return Err(e);
     }
     behind.finish().context("writing forward.csv")?;
+    if let Some(e) = record_error.lock().ok().and_then(|e| e.clone()) {
+        anyhow::bail!("the smoother's record: {e}");
+    }
     Ok(PassOut {
         runs: out.0,
         duration_s: out.1,

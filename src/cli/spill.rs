@@ -198,6 +198,91 @@ impl<T: DeserializeOwned> Iterator for SpillReader<T> {
     }
 }
 
+/// The smoother record's older chunks in a scratch file (`navfuse::nav::smoother::EpochStore`): the
+/// chunks are appended as they come and read back last first for the backward pass. A write or read
+/// error is kept in `error`, which the pass checks before it uses the smoothed run.
+pub struct FileEpochStore {
+    path: PathBuf,
+    file: Option<File>,
+    /// (offset, length) of each chunk not yet taken back.
+    chunks: Vec<(u64, usize)>,
+    end: u64,
+    error: Arc<Mutex<Option<String>>>,
+}
+
+impl FileEpochStore {
+    pub fn create(path: &Path, error: Arc<Mutex<Option<String>>>) -> Self {
+        let mut s = FileEpochStore {
+            path: path.to_path_buf(),
+            file: None,
+            chunks: Vec::new(),
+            end: 0,
+            error,
+        };
+        match std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(path)
+        {
+            Ok(f) => s.file = Some(f),
+            Err(e) => s.fail(&format!("cannot create {}: {e}", path.display())),
+        }
+        s
+    }
+
+    fn fail(&mut self, why: &str) {
+        self.file = None;
+        if let Ok(mut slot) = self.error.lock() {
+            slot.get_or_insert_with(|| why.to_string());
+        }
+    }
+}
+
+impl navfuse::nav::smoother::EpochStore for FileEpochStore {
+    fn put(&mut self, chunk: &[u8]) {
+        use std::io::{Seek, SeekFrom};
+        let Some(f) = self.file.as_mut() else { return };
+        let res = f
+            .seek(SeekFrom::Start(self.end))
+            .and_then(|_| f.write_all(chunk));
+        match res {
+            Ok(()) => {
+                self.chunks.push((self.end, chunk.len()));
+                self.end += chunk.len() as u64;
+            }
+            Err(e) => self.fail(&format!("writing {}: {e}", self.path.display())),
+        }
+    }
+
+    fn pop(&mut self, buf: &mut Vec<u8>) -> bool {
+        use std::io::{Seek, SeekFrom};
+        let (Some(f), Some((at, len))) = (self.file.as_mut(), self.chunks.pop()) else {
+            return false;
+        };
+        buf.resize(len, 0);
+        match f.seek(SeekFrom::Start(at)).and_then(|_| f.read_exact(buf)) {
+            Ok(()) => true,
+            Err(e) => {
+                self.fail(&format!("reading {} back: {e}", self.path.display()));
+                false
+            }
+        }
+    }
+
+    fn lost(&mut self, why: &str) {
+        let why = format!("{}: {why}", self.path.display());
+        self.fail(&why);
+    }
+}
+
+impl Drop for FileEpochStore {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -247,6 +332,42 @@ mod tests {
         assert_eq!(back[0].as_ref().unwrap(), &items[0]);
         assert_eq!(back[1].as_ref().unwrap(), &items[1]);
         assert!(back[2].is_err());
+    }
+
+    #[test]
+    fn the_epoch_store_gives_its_chunks_back_last_first_and_reports_a_failure() {
+        use navfuse::nav::smoother::EpochStore;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("record.spill");
+        let error = Arc::new(Mutex::new(None));
+        let mut st = FileEpochStore::create(&path, error.clone());
+        let chunks: Vec<Vec<u8>> = (0..3u8).map(|k| vec![k; 1000 + k as usize]).collect();
+        for c in &chunks {
+            st.put(c);
+        }
+        let mut buf = Vec::new();
+        for c in chunks.iter().rev() {
+            assert!(st.pop(&mut buf));
+            assert_eq!(&buf, c);
+        }
+        assert!(!st.pop(&mut buf));
+        assert!(error.lock().unwrap().is_none());
+        st.lost("chunk 7: bad bytes");
+        assert!(error.lock().unwrap().as_ref().unwrap().contains("chunk 7"));
+        drop(st);
+        assert!(!path.exists(), "the file goes with the store");
+        // A store that cannot create its file says so.
+        let e2 = Arc::new(Mutex::new(None));
+        let mut st = FileEpochStore::create(&dir.path().join("no/such/dir/x"), e2.clone());
+        st.put(&[1, 2, 3]);
+        assert!(!st.pop(&mut buf));
+        assert!(
+            e2.lock()
+                .unwrap()
+                .as_ref()
+                .unwrap()
+                .contains("cannot create")
+        );
     }
 
     #[test]

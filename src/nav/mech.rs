@@ -80,7 +80,7 @@ impl ImuIncrement {
 }
 
 /// The nominal navigation state: position, velocity and attitude at a time.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NavState {
     pub t_s: f64,
     pub pos: Geodetic,

@@ -11,7 +11,10 @@
 //! state or covariance afterwards (no update, no reset) are merged into the next, their transitions
 //! multiplied, up to `max_segment_s`, so that the record holds about one epoch per GNSS fix plus one
 //! per `max_segment_s` in outages: 3 covariance matrices and 2 nominal states per epoch (≈ 5.6 kB with
-//! 15 states; 4 Hz GNSS: 80 MB per hour of flight).
+//! 15 states; 4 Hz GNSS: 80 MB per hour of flight). The record grows in chunks of [`CHUNK`] epochs;
+//! given an [`EpochStore`] (`navfuse post`: a scratch file) all but the last two chunks go there,
+//! postcard-encoded, and come back one at a time, last first, for the backward pass — memory then
+//! stays flat over the flight, and the smoothed run is the same to the bit.
 //!
 //! **Backward pass.** With the forward covariance P⁺_j after epoch j's updates, Φ_{j+1} and P⁻_{j+1}
 //! before epoch j+1's, and Δ_{j+1} the correction epoch j+1's updates applied to the nominal (the
@@ -27,13 +30,13 @@ use super::mech::NavState;
 use super::rotation::rotvec_from_quat;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Nominal {
     pub nav: NavState,
     pub err: SensorErrors,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Epoch<const N: usize> {
     /// Filter IMU step at which the epoch was taken.
     step: u64,
@@ -56,7 +59,7 @@ pub struct RtsRecorder<const N: usize> {
 }
 
 /// The smoothed correction at one epoch, first 15 states (scale factors are not output).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SmoothedEpoch {
     pub step: u64,
     pub t_s: f64,
@@ -71,7 +74,7 @@ pub struct SmoothedEpoch {
 }
 
 /// One filter run's smoothed epochs (a re-initialization starts a new run).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct SmoothedRun {
     pub run: u32,
     pub epochs: Vec<SmoothedEpoch>,
@@ -80,49 +83,151 @@ pub struct SmoothedRun {
 /// Epochs per chunk of the record (≈ 1.5 MB with 16 states).
 const CHUNK: usize = 256;
 
-/// A growing sequence stored in fixed chunks: pushing never moves what is stored (a `Vec` of
-/// 6 kB epochs copies the whole record at each doubling and briefly holds it twice).
-#[derive(Debug, Clone)]
-struct Chunked<T> {
-    chunks: Vec<Vec<T>>,
-    len: usize,
+/// Where a recorder can keep the chunks of its record it no longer changes, instead of in memory
+/// (`navfuse post` gives one that writes them to a scratch file, so that memory does not grow with
+/// the flight). The core hands it bytes and takes them back; what it does with them is its own.
+pub trait EpochStore: Send {
+    /// Keeps one chunk (its encoding).
+    fn put(&mut self, chunk: &[u8]);
+    /// The last chunk kept and not yet taken back, into `buf`; false when none is left.
+    fn pop(&mut self, buf: &mut Vec<u8>) -> bool;
+    /// A chunk came back unreadable: the smoothed run is incomplete and must not be used.
+    fn lost(&mut self, why: &str);
 }
 
-impl<T> Chunked<T> {
-    fn with_first(x: T) -> Self {
+/// A store shared by the clones of a recorder (only one of them may go on recording).
+#[derive(Clone)]
+pub struct SharedStore(pub std::sync::Arc<std::sync::Mutex<Box<dyn EpochStore>>>);
+
+impl std::fmt::Debug for SharedStore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SharedStore")
+    }
+}
+
+impl SharedStore {
+    pub fn new(s: Box<dyn EpochStore>) -> Self {
+        SharedStore(std::sync::Arc::new(std::sync::Mutex::new(s)))
+    }
+    fn with<R>(&self, f: impl FnOnce(&mut dyn EpochStore) -> R) -> Option<R> {
+        self.0.lock().ok().map(|mut g| f(g.as_mut()))
+    }
+}
+
+/// A growing sequence stored in fixed chunks: pushing never moves what is stored (a `Vec` of
+/// 6 kB epochs copies the whole record at each doubling and briefly holds it twice). With a store,
+/// all but the last two chunks live there.
+#[derive(Debug, Clone)]
+struct Chunked<T> {
+    chunks: std::collections::VecDeque<Vec<T>>,
+    len: usize,
+    store: Option<SharedStore>,
+    /// Chunks handed to the store.
+    stored: usize,
+}
+
+impl<T: Clone + serde::Serialize + serde::de::DeserializeOwned> Chunked<T> {
+    fn with_first(x: T, store: Option<SharedStore>) -> Self {
         let mut c = Vec::with_capacity(CHUNK);
         c.push(x);
         Chunked {
-            chunks: vec![c],
+            chunks: std::collections::VecDeque::from([c]),
             len: 1,
+            store,
+            stored: 0,
         }
     }
     fn len(&self) -> usize {
         self.len
     }
     fn push(&mut self, x: T) {
-        match self.chunks.last_mut() {
+        match self.chunks.back_mut() {
             Some(c) if c.len() < CHUNK => c.push(x),
             _ => {
+                // The second-last element (the only older one the recorder reads) stays in memory.
+                if let Some(store) = &self.store {
+                    if self.chunks.len() >= 2 {
+                        if let Some(old) = self.chunks.pop_front() {
+                            let bytes = postcard::to_allocvec(&old).unwrap_or_default();
+                            store.with(|s| s.put(&bytes));
+                            self.stored += 1;
+                        }
+                    }
+                }
                 let mut c = Vec::with_capacity(CHUNK);
                 c.push(x);
-                self.chunks.push(c);
+                self.chunks.push_back(c);
             }
         }
         self.len += 1;
     }
     fn last(&self) -> Option<&T> {
-        self.chunks.last().and_then(|c| c.last())
+        self.chunks.back().and_then(|c| c.last())
     }
     fn last_mut(&mut self) -> Option<&mut T> {
-        self.chunks.last_mut().and_then(|c| c.last_mut())
+        self.chunks.back_mut().and_then(|c| c.last_mut())
+    }
+    /// The element before the last.
+    fn second_last(&self) -> Option<&T> {
+        let back = self.chunks.back()?;
+        match back.len() {
+            0 => None,
+            1 => self.chunks.iter().rev().nth(1).and_then(|c| c.last()),
+            n => back.get(n - 2),
+        }
+    }
+    /// Every element, last first (the stored chunks read back one at a time).
+    fn into_rev(self) -> ChunkedRev<T> {
+        ChunkedRev {
+            mem: self.chunks,
+            cur: Vec::new(),
+            store: self.store,
+            stored: self.stored,
+            buf: Vec::new(),
+        }
     }
 }
 
-impl<T> std::ops::Index<usize> for Chunked<T> {
-    type Output = T;
-    fn index(&self, i: usize) -> &T {
-        &self.chunks[i / CHUNK][i % CHUNK]
+struct ChunkedRev<T> {
+    mem: std::collections::VecDeque<Vec<T>>,
+    cur: Vec<T>,
+    store: Option<SharedStore>,
+    stored: usize,
+    buf: Vec<u8>,
+}
+
+impl<T: serde::de::DeserializeOwned> Iterator for ChunkedRev<T> {
+    type Item = T;
+    fn next(&mut self) -> Option<T> {
+        loop {
+            if let Some(x) = self.cur.pop() {
+                return Some(x);
+            }
+            if let Some(c) = self.mem.pop_back() {
+                self.cur = c;
+                continue;
+            }
+            if self.stored == 0 {
+                return None;
+            }
+            self.stored -= 1;
+            let store = self.store.as_ref()?;
+            let buf = &mut self.buf;
+            let chunk = store.with(|s| {
+                if !s.pop(buf) {
+                    s.lost("a chunk of the smoother's record is missing");
+                    return None;
+                }
+                match postcard::from_bytes::<Vec<T>>(buf) {
+                    Ok(c) => Some(c),
+                    Err(e) => {
+                        s.lost(&format!("a chunk of the smoother's record: {e}"));
+                        None
+                    }
+                }
+            });
+            self.cur = chunk.flatten()?;
+        }
     }
 }
 
@@ -156,18 +261,26 @@ fn boxminus<const N: usize>(a: &Nominal, b: &Nominal) -> SVector<f64, N> {
 }
 
 impl<const N: usize> RtsRecorder<N> {
-    /// Starts at the filter's initial state.
-    pub fn new(nom: Nominal, p: &SMatrix<f64, N, N>, max_segment_s: f64) -> Self {
+    /// Starts at the filter's initial state; with a `store`, the record's older chunks go there.
+    pub fn new(
+        nom: Nominal,
+        p: &SMatrix<f64, N, N>,
+        max_segment_s: f64,
+        store: Option<SharedStore>,
+    ) -> Self {
         RtsRecorder {
-            epochs: Chunked::with_first(Epoch {
-                step: 0,
-                t_s: nom.nav.t_s,
-                phi: SMatrix::identity(),
-                p_pred: *p,
-                nom_pred: nom,
-                p_post: Some(*p),
-                nom_post: Some(nom),
-            }),
+            epochs: Chunked::with_first(
+                Epoch {
+                    step: 0,
+                    t_s: nom.nav.t_s,
+                    phi: SMatrix::identity(),
+                    p_pred: *p,
+                    nom_pred: nom,
+                    p_post: Some(*p),
+                    nom_post: Some(nom),
+                },
+                store,
+            ),
             steps: 0,
             merge_next: false,
             max_segment_s,
@@ -191,13 +304,12 @@ impl<const N: usize> RtsRecorder<N> {
         last.nom_post = Some(nom);
         // Nothing happened at this epoch: the next propagation may extend its segment.
         let clean = nom == last.nom_pred && *p == last.p_pred;
-        let start = if n >= 2 {
-            self.epochs[n - 2].t_s
-        } else {
-            f64::NEG_INFINITY
+        let t_last = last.t_s;
+        let start = match self.epochs.second_last() {
+            Some(e) if n >= 2 => e.t_s,
+            _ => f64::NEG_INFINITY,
         };
-        let last = &self.epochs[n - 1];
-        n >= 2 && clean && last.t_s - start < self.max_segment_s
+        n >= 2 && clean && t_last - start < self.max_segment_s
     }
 
     /// Before an IMU step's mechanization, with the state and covariance as the updates left them.
@@ -255,8 +367,12 @@ impl<const N: usize> RtsRecorder<N> {
                 e.nom_post.unwrap_or(e.nom_pred),
             )
         };
+        let mut rev = self.epochs.into_rev();
+        let Some(mut e) = rev.next() else {
+            return SmoothedRun { run, epochs: out };
+        };
         let mut x_plus = SVector::<f64, N>::zeros();
-        let mut p_s = post(&self.epochs[m - 1]).0;
+        let mut p_s = post(&e).0;
         let first15 = |v: &SVector<f64, N>| -> [f64; 15] { std::array::from_fn(|i| v[i]) };
         let emit = |e: &Epoch<N>,
                     x_minus: &SVector<f64, N>,
@@ -273,16 +389,15 @@ impl<const N: usize> RtsRecorder<N> {
                 p_att: p_s.fixed_view::<3, 3>(6, 6).into_owned(),
             }
         };
-        for j in (0..m).rev() {
-            let e = &self.epochs[j];
-            let (_, nom_post) = post(e);
+        loop {
+            let (_, nom_post) = post(&e);
             let delta = boxminus::<N>(&nom_post, &e.nom_pred);
             let x_minus = x_plus + delta;
-            out.push(emit(e, &x_minus, &x_plus, &p_s));
-            if j == 0 {
+            out.push(emit(&e, &x_minus, &x_plus, &p_s));
+            let Some(prev) = rev.next() else {
                 break;
-            }
-            let (p_prev, _) = post(&self.epochs[j - 1]);
+            };
+            let (p_prev, _) = post(&prev);
             // C = P⁺_{j−1} Φᵀ (P⁻_j)⁻¹, through a Cholesky solve: (P⁻_j) Cᵀ = Φ P⁺_{j−1}.
             let rhs = e.phi * p_prev;
             let ct = match e.p_pred.cholesky() {
@@ -299,10 +414,11 @@ impl<const N: usize> RtsRecorder<N> {
                 // Numerically lost: keep the forward estimate before this point.
                 x_plus = SVector::zeros();
                 p_s = p_prev;
-                continue;
+            } else {
+                x_plus = xp;
+                p_s = 0.5 * (ps + ps.transpose());
             }
-            x_plus = xp;
-            p_s = 0.5 * (ps + ps.transpose());
+            e = prev;
         }
         out.reverse();
         SmoothedRun { run, epochs: out }
@@ -363,4 +479,98 @@ pub fn apply(
     let v = v_n + Vector3::new(dx[3], dx[4], dx[5]);
     let q = super::rotation::quat_from_rotvec(&Vector3::new(dx[6], dx[7], dx[8])) * q_nb;
     (p, v, q)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::flight::{engine_config_for_sim, imu_records};
+    use crate::nav::Engine;
+    use crate::nav::engine::StoreFactory;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::{Arc, Mutex};
+
+    /// Keeps the chunks in memory; `corrupt` damages each one on the way back.
+    struct MemStore {
+        chunks: Vec<Vec<u8>>,
+        puts: Arc<AtomicUsize>,
+        lost: Arc<Mutex<Vec<String>>>,
+        corrupt: bool,
+    }
+
+    impl EpochStore for MemStore {
+        fn put(&mut self, chunk: &[u8]) {
+            self.puts.fetch_add(1, Ordering::Relaxed);
+            self.chunks.push(chunk.to_vec());
+        }
+        fn pop(&mut self, buf: &mut Vec<u8>) -> bool {
+            let Some(mut c) = self.chunks.pop() else {
+                return false;
+            };
+            if self.corrupt {
+                c.truncate(c.len() / 2);
+            }
+            *buf = c;
+            true
+        }
+        fn lost(&mut self, why: &str) {
+            self.lost.lock().unwrap().push(why.to_string());
+        }
+    }
+
+    /// The s-turns flight through a smoothing engine, with the given store factory.
+    fn smoothed(store: Option<StoreFactory>) -> Vec<SmoothedRun> {
+        let sc = crate::sim::Scenario::builtin("s-turns").unwrap();
+        let f = sc.fly(1).unwrap();
+        let spec = crate::nav::imu_spec::ImuSpec::mems_mid_grade();
+        let mut cfg = engine_config_for_sim(&f.traj, &spec, &sc.gnss, sc.still_s, 5.0, 1);
+        cfg.smoother = true;
+        let mut engine = Engine::new(cfg);
+        if let Some(s) = store {
+            engine.set_smoother_store(s);
+        }
+        let opts = crate::replay::ReplayOptions {
+            gnss_lead_s: 0.5,
+            ..Default::default()
+        };
+        crate::replay::run(
+            &mut engine,
+            imu_records(f.traj.truth[0].t_s, &f.imu).map(Ok),
+            f.gnss.iter().copied().map(Ok),
+            &opts,
+            |_, _| {},
+        )
+        .unwrap();
+        engine.finish_smoother()
+    }
+
+    #[test]
+    fn a_record_kept_in_a_store_smooths_exactly_as_one_kept_in_memory() {
+        let in_memory = smoothed(None);
+        let puts = Arc::new(AtomicUsize::new(0));
+        let lost = Arc::new(Mutex::new(Vec::new()));
+        let factory = |corrupt: bool| {
+            let (puts, lost) = (puts.clone(), lost.clone());
+            StoreFactory(Arc::new(move || {
+                Box::new(MemStore {
+                    chunks: Vec::new(),
+                    puts: puts.clone(),
+                    lost: lost.clone(),
+                    corrupt,
+                }) as Box<dyn EpochStore>
+            }))
+        };
+        let stored = smoothed(Some(factory(false)));
+        let epochs: usize = in_memory.iter().map(|r| r.epochs.len()).sum();
+        let n_puts = puts.load(Ordering::Relaxed);
+        println!("{epochs} epochs, {n_puts} chunks through the store");
+        assert!(n_puts >= 3, "{n_puts} chunks stored of {epochs} epochs");
+        assert_eq!(stored, in_memory);
+        assert!(lost.lock().unwrap().is_empty());
+        // A damaged chunk is reported, and the run comes back short rather than wrong.
+        let damaged = smoothed(Some(factory(true)));
+        assert!(!lost.lock().unwrap().is_empty());
+        let n: usize = damaged.iter().map(|r| r.epochs.len()).sum();
+        assert!(n < epochs, "{n} of {epochs}");
+    }
 }

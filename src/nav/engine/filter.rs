@@ -133,8 +133,12 @@ impl Filter {
         with_filter!(self, f => f.p[(idx::ATT + 2, idx::ATT + 2)])
     }
 
-    pub fn enable_smoother(&mut self, max_segment_s: f64) {
-        with_filter!(self, f => f.enable_smoother(max_segment_s))
+    pub fn enable_smoother(
+        &mut self,
+        max_segment_s: f64,
+        store: Option<crate::nav::smoother::SharedStore>,
+    ) {
+        with_filter!(self, f => f.enable_smoother(max_segment_s, store))
     }
     pub fn finish_smoother(&mut self, run: u32) -> Option<crate::nav::smoother::SmoothedRun> {
         with_filter!(self, f => f.finish_smoother(run))

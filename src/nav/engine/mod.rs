@@ -38,7 +38,7 @@ use super::gnss::GnssFix;
 use super::gnss_corr::GnssCorrMeter;
 use super::mech::{EarthAt, ImuIncrement, NavState};
 use super::rotation::{euler_from_quat, quat_from_euler, quat_from_rotvec, wrap_pi};
-use super::smoother::SmoothedRun;
+use super::smoother::{EpochStore, SharedStore, SmoothedRun};
 use super::timing::{TimeEstimate, TimingEstimator};
 use nalgebra::{SMatrix, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
@@ -126,6 +126,18 @@ pub struct Engine {
     /// What the bank was fed since it started, until the offset between the time bases is known
     /// ([`bank_log`]): then it is run again with the fixes placed by the offset, once.
     bank_log: Option<bank_log::BankLog>,
+    /// Gives each filter run's smoother record a store for its older chunks (post-processing).
+    smoother_store: Option<StoreFactory>,
+}
+
+/// Makes an [`EpochStore`] for each filter run's smoother record ([`Engine::set_smoother_store`]).
+#[derive(Clone)]
+pub struct StoreFactory(pub std::sync::Arc<dyn Fn() -> Box<dyn EpochStore> + Send + Sync>);
+
+impl std::fmt::Debug for StoreFactory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StoreFactory")
+    }
 }
 
 /// The bank is run again when the offset moves its fixes by more than this [s] …
@@ -182,6 +194,7 @@ impl Engine {
             time_offset_on: cfg.calib.time_offset,
             gnss_shift_s: 0.0,
             bank_log: None,
+            smoother_store: None,
         };
         if let InitMethod::Given(g) = cfg.init.method {
             let filter = e.make_filter(
@@ -237,7 +250,7 @@ impl Engine {
         let mut f = self.make_filter_sized(nav, err, sigma, model);
         f.set_gate_probability(self.cfg.gate_prob);
         if self.cfg.smoother {
-            f.enable_smoother(SMOOTHER_SEGMENT_S);
+            f.enable_smoother(SMOOTHER_SEGMENT_S, self.new_smoother_store());
         }
         f
     }
@@ -693,9 +706,21 @@ impl Engine {
         };
         f.set_gate_probability(self.cfg.gate_prob);
         if self.cfg.smoother {
-            f.enable_smoother(SMOOTHER_SEGMENT_S);
+            f.enable_smoother(SMOOTHER_SEGMENT_S, self.new_smoother_store());
         }
         f
+    }
+
+    /// Keep the older chunks of each filter run's smoother record in the stores `make` gives (set
+    /// before the first sample): memory then stays flat over the flight.
+    pub fn set_smoother_store(&mut self, make: StoreFactory) {
+        self.smoother_store = Some(make);
+    }
+
+    fn new_smoother_store(&self) -> Option<SharedStore> {
+        self.smoother_store
+            .as_ref()
+            .map(|m| SharedStore::new((m.0)()))
     }
 
     /// Runs the backward pass of every filter run so far (the current one included, which stops

@@ -758,7 +758,11 @@ impl<const N: usize> Eskf<N> {
 
     /// Starts recording for the backward pass (post-processing): from now on every covariance epoch
     /// is kept (merged up to `max_segment_s` where nothing happens).
-    pub fn enable_smoother(&mut self, max_segment_s: f64) {
+    pub fn enable_smoother(
+        &mut self,
+        max_segment_s: f64,
+        store: Option<super::smoother::SharedStore>,
+    ) {
         self.flush_covariance();
         let nom = super::smoother::Nominal {
             nav: self.nav,
@@ -768,6 +772,7 @@ impl<const N: usize> Eskf<N> {
             nom,
             &self.p,
             max_segment_s,
+            store,
         )));
     }
 
