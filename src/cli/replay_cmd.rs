@@ -171,20 +171,20 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     };
     let mut next_out = f64::NEG_INFINITY;
     let mut write_err: Option<std::io::Error> = None;
-    let fixes: Vec<navfuse::nav::GnssFix> = GnssLogReader::new(open(&a.gnss)?)
+    // The fixes stream through: only their courses are kept (a whole flight's fixes were 9 MB per
+    // hour at 10 Hz, the replay's largest allocation).
+    let fixes = GnssLogReader::new(open(&a.gnss)?)
         .with_context(|| format!("reading {}", a.gnss.display()))?
         .flatten()
         .map(|mut f| {
             f.t_s += opts.gnss_time_offset_s;
             f
-        })
-        .collect();
+        });
     let mut course = CourseCheck::new(
-        &fixes,
+        fixes,
         ecfg.gnss.velocity_time_offset_s,
         CourseCheckConfig::default(),
     );
-    drop(fixes);
     if cfg.imu.is_none() {
         eprintln!("{}", navfuse::nav::imu_spec::DEFAULT_SPEC_NOTE);
     }

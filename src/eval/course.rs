@@ -65,11 +65,19 @@ pub struct CourseCheck {
 }
 
 impl CourseCheck {
-    /// `fixes` on the filter's time base; `velocity_time_offset_s` as in `[gnss]`.
-    pub fn new(fixes: &[GnssFix], velocity_time_offset_s: f64, cfg: CourseCheckConfig) -> Self {
+    /// `fixes` on the filter's time base (a slice or a stream: only each fix's course is kept, 24
+    /// bytes); `velocity_time_offset_s` as in `[gnss]`.
+    pub fn new<F: std::borrow::Borrow<GnssFix>>(
+        fixes: impl IntoIterator<Item = F>,
+        velocity_time_offset_s: f64,
+        cfg: CourseCheckConfig,
+    ) -> Self {
         let vel: Vec<(f64, f64, f64)> = fixes
-            .iter()
-            .filter_map(|f| f.course().map(|(c, v)| (f.t_s, c, v)))
+            .into_iter()
+            .filter_map(|f| {
+                let f = f.borrow();
+                f.course().map(|(c, v)| (f.t_s, c, v))
+            })
             .collect();
         let course_near = |t: f64| -> Option<f64> {
             let i = vel.partition_point(|x| x.0 < t);
