@@ -3,7 +3,8 @@
 //! of batches. The engine still sees every record in file order and the writer every solution in
 //! engine order, so the output is byte for byte the single-threaded one (tests/cli.rs checks it);
 //! what changes is that parsing, filtering and formatting overlap on a machine with more than one
-//! core. `--io-threads 0` keeps everything on one thread.
+//! core. `navfuse replay --single-thread` keeps everything on one thread. `navfuse post` writes its
+//! outputs (and its scratch copy of the solutions) through [`WriteBehind`] with sinks of its own.
 
 use navfuse::nav::Solution;
 use navfuse::sensors::logs::write_solution_row;

@@ -1,6 +1,12 @@
 //! `navfuse post`: the forward filter over a whole flight, then the Rauch–Tung–Striebel backward pass
 //! (src/nav/smoother.rs); the smoothed and forward solutions as CSV and the smoothed one as SBET with
 //! its smrmsg accuracy file (src/sensors/sbet.rs). Scores both against a reference when given.
+//!
+//! Passes: the forward filter (heading unknown: then a second one from the carried-back heading),
+//! the backward pass, and an output pass over the last forward pass's solutions. What a pass leaves
+//! for the next — the parsed IMU log, the forward solutions, the smoother's record — goes to scratch
+//! files in the output directory (src/cli/spill.rs), so that memory stays flat over the flight; the
+//! outputs are formatted on threads of their own (src/cli/pipeline.rs).
 
 use super::files::{create, open, read_truth};
 use super::pipeline::WriteBehind;
