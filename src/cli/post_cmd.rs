@@ -376,10 +376,18 @@ fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
     if let Some(e) = err {
         return Err(e);
     }
-    behind.finish().context("writing forward.csv")?;
+    // The scratch files first: when they fill the disk, forward.csv fails too, but they are why.
+    let csv = behind.finish();
     if let Some(e) = record_error.lock().ok().and_then(|e| e.clone()) {
         anyhow::bail!("the smoother's record: {e}");
     }
+    if let Some(e) = solutions.write_error() {
+        anyhow::bail!(
+            "writing the forward solutions' scratch copy {}: {e} (it takes about 400 bytes per IMU sample until the end of the run)",
+            sol_path.display()
+        );
+    }
+    csv.context("writing forward.csv")?;
     Ok(PassOut {
         runs: out.0,
         duration_s: out.1,

@@ -52,6 +52,16 @@ impl<T: Serialize + DeserializeOwned> Spill<T> {
         ))
     }
 
+    /// The first error writing the file, if any.
+    pub fn write_error(&self) -> Option<String> {
+        self.error
+            .lock()
+            .ok()
+            .as_deref()
+            .and_then(Option::as_ref)
+            .map(|e| e.to_string())
+    }
+
     /// The items again, in the order written (the writer must have been finished or dropped).
     /// Fails if writing them failed.
     pub fn read(&self) -> std::io::Result<SpillReader<T>> {
