@@ -78,11 +78,13 @@ struct CsvOut {
 }
 
 impl CsvOut {
-    fn put(&mut self, s: &Solution) -> std::io::Result<()> {
-        if self.dec.due(s.t_s) {
+    /// Writes the row if it is due; true when it was.
+    fn put(&mut self, s: &Solution) -> std::io::Result<bool> {
+        let due = self.dec.due(s.t_s);
+        if due {
             write_solution_row(&mut self.w, s, self.calib)?;
         }
-        Ok(())
+        Ok(due)
     }
 }
 
@@ -95,10 +97,10 @@ struct ForwardSink {
 impl super::pipeline::Sink for ForwardSink {
     fn put(&mut self, s: &Solution) -> std::io::Result<()> {
         self.spill.push(s);
-        match &mut self.csv {
-            Some(c) => c.put(s),
-            None => Ok(()),
+        if let Some(c) = &mut self.csv {
+            c.put(s)?;
         }
+        Ok(())
     }
     fn finish(&mut self) -> std::io::Result<()> {
         self.spill.finish();
@@ -120,8 +122,7 @@ struct SmoothedSink {
 
 impl super::pipeline::Sink for SmoothedSink {
     fn put(&mut self, s: &Solution) -> std::io::Result<()> {
-        if self.csv.dec.due(s.t_s) {
-            write_solution_row(&mut self.csv.w, s, self.csv.calib)?;
+        if self.csv.put(s)? {
             sbet::write_record(
                 &mut self.sbet,
                 &sbet::Record::from_solution(s, self.prev.as_ref()),
@@ -251,12 +252,9 @@ impl Scratch {
     }
 }
 
-/// One forward pass with the smoother's record: the backward passes, the duration [s], the IMU
-/// samples used, the correlated GNSS error's variance at the end (NED [m²],
-/// [`navfuse::nav::gnss_corr`]) and the forward solutions in a scratch file. Each solution also
-/// goes to `on` (with its update reports) as it comes: what stays in memory is the smoother's
-/// record, per covariance epoch. `keep_input`: the first pass over CSV logs leaves the parsed IMU
-/// log for a later pass.
+/// What a forward pass leaves: the backward passes, the duration [s], the IMU samples used, the
+/// correlated GNSS error's variance at the end (NED [m²], [`navfuse::nav::gnss_corr`]) and the
+/// forward solutions in a scratch file.
 struct PassOut {
     runs: Vec<SmoothedRun>,
     duration_s: f64,
@@ -265,6 +263,10 @@ struct PassOut {
     solutions: Spill<Solution>,
 }
 
+/// One forward pass with the smoother's record (its older chunks in a scratch file), then its
+/// backward pass. Each solution goes to `on` (with its update reports) as it comes, to the scratch
+/// copy and, given `forward_csv`, to forward.csv; nothing is kept per sample in memory.
+/// `keep_input`: the first pass over CSV logs leaves the parsed IMU log for a later pass.
 fn pass<F: FnMut(&Solution, &[UpdateReport]) -> anyhow::Result<()>>(
     src: &mut Source,
     ecfg: navfuse::nav::EngineConfig,

@@ -126,7 +126,7 @@ struct Chunked<T> {
     stored: usize,
 }
 
-impl<T: Clone + serde::Serialize + serde::de::DeserializeOwned> Chunked<T> {
+impl<T: serde::Serialize + serde::de::DeserializeOwned> Chunked<T> {
     fn with_first(x: T, store: Option<SharedStore>) -> Self {
         let mut c = Vec::with_capacity(CHUNK);
         c.push(x);
@@ -356,11 +356,7 @@ impl<const N: usize> RtsRecorder<N> {
     /// The backward pass, with the filter's final state closing the last epoch.
     pub fn smooth(mut self, run: u32, nom: Nominal, p: &SMatrix<f64, N, N>) -> SmoothedRun {
         self.close(nom, p);
-        let m = self.epochs.len();
-        let mut out = Vec::with_capacity(m);
-        if m == 0 {
-            return SmoothedRun { run, epochs: out };
-        }
+        let mut out = Vec::with_capacity(self.epochs.len());
         let post = |e: &Epoch<N>| {
             (
                 e.p_post.unwrap_or(e.p_pred),
@@ -564,7 +560,9 @@ mod tests {
         let epochs: usize = in_memory.iter().map(|r| r.epochs.len()).sum();
         let n_puts = puts.load(Ordering::Relaxed);
         println!("{epochs} epochs, {n_puts} chunks through the store");
-        assert!(n_puts >= 3, "{n_puts} chunks stored of {epochs} epochs");
+        // One run: every chunk but the last two went through the store.
+        assert_eq!(in_memory.len(), 1);
+        assert_eq!(n_puts, epochs.div_ceil(CHUNK) - 2, "of {epochs} epochs");
         assert_eq!(stored, in_memory);
         assert!(lost.lock().unwrap().is_empty());
         // A damaged chunk is reported, and the run comes back short rather than wrong.
