@@ -475,6 +475,15 @@ pub struct AdaptSection {
     pub diverge_epochs: u32,
     /// … spanning at least this long.
     pub diverge_min_s: f64,
+    /// The heading audit: the gyro's process noise scaled by how much larger the heading's
+    /// corrections in turns are than its σ allowed (src/nav/adapt.rs) …
+    pub heading_audit: bool,
+    /// … over episodes of at most this long [s] …
+    pub heading_window_s: f64,
+    /// … each ending when the updates removed this share of the heading variance …
+    pub heading_observed_share: f64,
+    /// … averaged over this many episodes.
+    pub heading_episodes: usize,
 }
 
 impl Default for AdaptSection {
@@ -492,6 +501,10 @@ impl Default for AdaptSection {
             max_scale: a.max_scale,
             diverge_epochs: a.diverge_epochs,
             diverge_min_s: a.diverge_min_s,
+            heading_audit: a.heading_audit,
+            heading_window_s: a.heading_window_s,
+            heading_observed_share: a.heading_observed_share,
+            heading_episodes: a.heading_episodes,
         }
     }
 }
@@ -654,6 +667,19 @@ impl Config {
             } else {
                 return invalid("adapt.diverge_min_s must be ≥ 0");
             },
+            heading_audit: ad.heading_audit,
+            heading_window_s: positive("adapt.heading_window_s", ad.heading_window_s)?,
+            heading_observed_share: if ad.heading_observed_share > 0.0
+                && ad.heading_observed_share < 1.0
+            {
+                ad.heading_observed_share
+            } else {
+                return invalid(format!(
+                    "adapt.heading_observed_share must be between 0 and 1 (exclusive), got {}",
+                    ad.heading_observed_share
+                ));
+            },
+            heading_episodes: ad.heading_episodes.max(1),
             ..Default::default()
         };
         let g = &self.gnss;

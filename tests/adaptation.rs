@@ -70,7 +70,19 @@ fn fly_heading_unknown_with(
     seed: u64,
     edit: impl FnOnce(&mut navfuse::nav::EngineConfig),
 ) -> (Vec<Solution>, ReplaySummary) {
-    let (imu, gnss) = simulate(traj, &sc.imu_error_model().unwrap(), &sc.gnss, seed);
+    fly_sensor_heading_unknown(sc, traj, &sc.imu_error_model().unwrap(), spec, seed, edit)
+}
+
+/// [`fly_heading_unknown_with`] with the sensor simulated from `sensor` instead of the scenario's.
+fn fly_sensor_heading_unknown(
+    sc: &Scenario,
+    traj: &Trajectory,
+    sensor: &navfuse::sim::errors::ImuErrorModel,
+    spec: &ImuSpec,
+    seed: u64,
+    edit: impl FnOnce(&mut navfuse::nav::EngineConfig),
+) -> (Vec<Solution>, ReplaySummary) {
+    let (imu, gnss) = simulate(traj, sensor, &sc.gnss, seed);
     let mut cfg = engine_config_for_sim(traj, spec, &sc.gnss, sc.still_s, 5.0, seed);
     cfg.init.method = InitMethod::Level(YawInit::Unknown(AlignConfig::default()));
     edit(&mut cfg);
@@ -488,4 +500,64 @@ fn at_5_hz_a_late_gnss_is_modelled_from_the_start_of_the_time_offset_state() {
     assert!(median(nees.clone()) < 4.5, "{nees:?}");
     assert!(nees.iter().all(|v| *v > 2.3 && *v < 8.0), "{nees:?}");
     assert!(median(rms.clone()) < 1.2, "{rms:?}");
+}
+
+/// The mid-grade MEMS with every error term (white noise, bias instability, turn-on bias) ×`k`: the
+/// mismatch study's "all together" cell.
+fn mid_grade_times(k: f64) -> navfuse::sim::errors::ImuErrorModel {
+    let mut m = ImuSpec::mems_mid_grade();
+    for v in m.gyro_arw.iter_mut().chain(m.accel_vrw.iter_mut()) {
+        *v *= k;
+    }
+    for b in [&mut m.gyro_bias, &mut m.accel_bias] {
+        b.gm_sigma *= k;
+        b.rw_density *= k;
+        b.initial_sigma *= k;
+    }
+    navfuse::sim::errors::ImuErrorModel::Physical(m)
+}
+
+#[test]
+fn the_heading_audit_raises_the_gyro_noise_when_turns_show_the_heading_worse_than_its_sigma() {
+    // GIVEN a sensor 100 times worse than the mid-grade spec the filter is given (every term), on
+    // the s-turn flight with the heading unknown — where the straights hide a heading drifting by
+    // degrees and only the next turn corrects it —
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let model = mid_grade_times(100.0);
+    let run = |seed: u64, audit: bool| {
+        let spec = ImuSpec::mems_mid_grade();
+        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
+            cfg.adapt.heading_audit = audit
+        });
+        (
+            heading_honesty(&sols, &truth).0,
+            sum.engine.max_heading_scale,
+        )
+    };
+    let (mut wrong_on, mut wrong_off, mut scaled) = (0, 0, 0);
+    for seed in 1..=12 {
+        let (on, scale) = run(seed, true);
+        let (off, _) = run(seed, false);
+        println!(
+            "seed {seed}: confidently wrong epochs {off} without the audit, {on} with it (largest gyro noise scale {scale:.2})"
+        );
+        wrong_on += on;
+        wrong_off += off;
+        scaled += usize::from(scale > 1.0);
+    }
+    println!("in all: {wrong_off} without, {wrong_on} with; {scaled} of 12 runs scaled");
+    // THEN the audit scales the gyro's noise in nearly every run (measured: 11 of 12, largest scales
+    // 2.2–7.0) and leaves less than half the epochs confidently wrong (measured: 7 892 → 3 613; the
+    // rest come before the first turn that shows the drift, or while the scale catches up).
+    assert!(scaled >= 10, "{scaled}");
+    assert!(
+        wrong_off > 6500,
+        "the scenario no longer shows the problem: {wrong_off}"
+    );
+    assert!(
+        wrong_on < 4200,
+        "{wrong_on} (without the audit {wrong_off})"
+    );
 }

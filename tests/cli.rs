@@ -258,7 +258,10 @@ fn the_reports_csv_carries_the_adaptation_in_force() {
     let text = std::fs::read_to_string(d.join("reports.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(&header[12..], ["fading", "r_scale_pos", "r_scale_vel"]);
+    assert_eq!(
+        &header[12..],
+        ["fading", "r_scale_pos", "r_scale_vel", "q_scale_gyro"]
+    );
     let mut rows = 0;
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();

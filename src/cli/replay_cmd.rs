@@ -298,13 +298,16 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     );
     let sc = engine.noise_scales();
     println!(
-        "  adaptation: covariance faded before {} update(s) (largest factor {:.1}); GNSS noise scales position {:.2} (max {:.2}), velocity {:.2} (max {:.2})",
+        "  adaptation: covariance faded before {} update(s) (largest factor {:.1}); GNSS noise scales position {:.2} (max {:.2}), velocity {:.2} (max {:.2}); gyro noise scale from the heading audit {:.2} (max {:.2}, {} episodes)",
         st.fadings,
         st.max_fading.max(1.0),
         sc.gnss_position,
         st.max_gnss_pos_scale,
         sc.gnss_velocity,
-        st.max_gnss_vel_scale
+        st.max_gnss_vel_scale,
+        sc.heading,
+        st.max_heading_scale.max(1.0),
+        st.heading_audits
     );
     let (lat, lat_est) = engine.imu_latency();
     let fmt_est = |e: Option<navfuse::nav::timing::TimeEstimate>| match e {

@@ -116,6 +116,9 @@ pub struct RunScore {
     pub divergences: u64,
     #[serde(default)]
     pub fix_rejected_fraction: Option<f64>,
+    /// The largest gyro noise scale the heading audit reached (1: none).
+    #[serde(default)]
+    pub gyro_noise_scale_max: f64,
 }
 
 /// Thresholds of the score.
@@ -431,6 +434,7 @@ impl<'a> RunScorer<'a> {
             resets: st.resets,
             divergences: st.divergences,
             fix_rejected_fraction: fix_rejected,
+            gyro_noise_scale_max: st.max_heading_scale.max(1.0),
         }
     }
 }

@@ -804,6 +804,7 @@ fn score_columns() -> Vec<String> {
         "resets",
         "divergences",
         "fix_rejected_fraction",
+        "gyro_noise_scale_max",
     ] {
         c.push(s.into());
     }
@@ -853,6 +854,7 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(Some(s.resets as f64)),
         n(Some(s.divergences as f64)),
         n(s.fix_rejected_fraction),
+        n(Some(s.gyro_noise_scale_max)),
     ]);
     f
 }

@@ -46,6 +46,24 @@
 //! A rejected update enters with its NIS (and innovation) capped at the gate, so one outlier moves the
 //! statistics by at most one gate's worth.
 //!
+//! **Heading audit.** On a straight at constant speed the heading is not observed, so the innovations
+//! say nothing while it drifts; a gyro worse than its spec (a bias that wanders, a turn-on bias the
+//! levelling missed) then leaves the filter sure of a heading that is degrees off, and the NIS only
+//! shows it in the next turn. The audit watches the heading's own corrections instead — covariance
+//! matching on the state corrections (Mohamed & Schwarz 1999, as above: E[Δx·Δxᵀ] = K·S·Kᵀ =
+//! P⁻ − P⁺). An episode collects the heading corrections of successive fixes and the heading variance
+//! they removed, until the removed variance reaches `heading_observed_share` of the variance the
+//! episode began with (a turn), or restarts after `heading_window_s`. For a filter whose model fits,
+//! the net correction has the variance removed, so z = net² / removed has mean 1, and the mean of z
+//! over the episodes is the likelihood's estimate of the factor λ by which the heading's errors exceed
+//! its σ (net ~ N(0, λ·removed)). Its exponentially weighted mean over `heading_episodes` episodes,
+//! multiplies the gyro's process noise (white noise and bias driving noise), bounded to
+//! `max_scale`, so that on the next straight the heading's σ grows as its error does — once it is
+//! significantly above 1 (its 95 % quantile for a model that fits, χ²ₙ/n with n = (2 − w)/w the
+//! episodes the weighting spans); below, it is chance and the scale is 1. In the mismatch study it
+//! cut the confidently wrong epochs of the default cells from 23 441 to 7 060 (README, *The mismatch
+//! study*); the drive and the walk never pass the test.
+//!
 //! **Divergence vs outlier.** A fix the gate rejects is an outlier when the next one is accepted. When
 //! `diverge_epochs` consecutive fixes of one kind over at least `diverge_min_s` are rejected and their
 //! innovations agree with each other (each within half its own size plus 3σ of the previous one) the
@@ -193,6 +211,11 @@ const RHO_FILTER: f64 = 0.3;
 /// epoch is not one) starts their run again (see `Adapter::velocity_agrees`).
 pub const POSITION_GAP_S: f64 = 2.5;
 
+/// Removed heading variance below which an episode's normalized correction is taken against this
+/// instead, (0.1°)²: no finer than a heading anyone needs, so that a filter sure to 0.01° is not
+/// scaled for corrections of 0.05°.
+const HEADING_VAR_MIN_RAD2: f64 = 3.046_174_197_867_086e-6;
+
 /// Adaptive-noise and divergence settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdaptConfig {
@@ -209,6 +232,15 @@ pub struct AdaptConfig {
     pub diverge_epochs: u32,
     /// … spanning at least this long [s].
     pub diverge_min_s: f64,
+    /// The heading audit (see the module doc) …
+    pub heading_audit: bool,
+    /// … the longest episode of heading corrections [s] …
+    pub heading_window_s: f64,
+    /// … which ends when the updates in it removed this share of the heading variance it began with;
+    pub heading_observed_share: f64,
+    /// and the mean of the episodes' normalized net corrections is exponentially weighted over
+    /// this many.
+    pub heading_episodes: usize,
 }
 
 impl Default for AdaptConfig {
@@ -221,6 +253,10 @@ impl Default for AdaptConfig {
             relax_gain: 0.02,
             diverge_epochs: 3,
             diverge_min_s: 0.5,
+            heading_audit: true,
+            heading_window_s: 30.0,
+            heading_observed_share: 0.5,
+            heading_episodes: 5,
         }
     }
 }
@@ -233,6 +269,8 @@ pub struct NoiseScales {
     /// Multiplies the GNSS position / velocity variances.
     pub gnss_position: f64,
     pub gnss_velocity: f64,
+    /// Multiplies the gyro's process noise (white noise and bias): the heading audit's scale.
+    pub heading: f64,
 }
 
 impl Default for NoiseScales {
@@ -241,6 +279,7 @@ impl Default for NoiseScales {
             fading: 1.0,
             gnss_position: 1.0,
             gnss_velocity: 1.0,
+            heading: 1.0,
         }
     }
 }
@@ -288,6 +327,24 @@ pub struct Adapter {
     last_pos_t: Option<f64>,
     pub outliers: u64,
     pub divergences: u64,
+    /// The heading episode so far (see [`Adapter::on_heading_correction`]).
+    heading: HeadingEpisode,
+    /// Exponentially weighted mean of the drift episodes' normalized net corrections.
+    heading_z: f64,
+    /// Episodes completed.
+    pub heading_audits: u64,
+}
+
+/// The heading corrections since the episode began.
+#[derive(Debug, Clone, Copy, Default)]
+struct HeadingEpisode {
+    t0: f64,
+    /// Heading variance when it began [rad²].
+    var0: f64,
+    /// Net correction [rad] and the variance the updates removed [rad²].
+    net: f64,
+    removed: f64,
+    open: bool,
 }
 
 /// The measurement kinds the adapter watches.
@@ -310,7 +367,71 @@ impl Adapter {
             last_pos_t: None,
             outliers: 0,
             divergences: 0,
+            heading: HeadingEpisode::default(),
+            heading_z: 1.0,
+            heading_audits: 0,
         }
+    }
+
+    /// One fix's updates changed the heading by `correction_rad` and its variance from
+    /// `var_before` to `var_after` [rad²]. Returns true when the heading scale changed (the process
+    /// model must be rebuilt).
+    pub fn on_heading_correction(
+        &mut self,
+        t_s: f64,
+        correction_rad: f64,
+        var_before: f64,
+        var_after: f64,
+    ) -> bool {
+        let cfg = self.cfg;
+        let removed = var_before - var_after;
+        let usable = cfg.enabled
+            && cfg.heading_audit
+            && t_s.is_finite()
+            && correction_rad.is_finite()
+            && removed.is_finite()
+            && var_before > 0.0;
+        if !usable {
+            return false;
+        }
+        let e = &mut self.heading;
+        if !e.open || t_s - e.t0 > cfg.heading_window_s {
+            *e = HeadingEpisode {
+                t0: t_s,
+                var0: var_before,
+                net: 0.0,
+                removed: 0.0,
+                open: true,
+            };
+        }
+        e.net += correction_rad;
+        // A fading factor or a heading reset raises the variance at an update: not removed.
+        e.removed += removed.max(0.0);
+        if e.removed < cfg.heading_observed_share * e.var0 {
+            return false;
+        }
+        // The heading was observed. For a filter whose model fits, the net correction has the
+        // variance the updates removed (the corrections K·ν of white innovations are uncorrelated),
+        // so z = net² / removed has mean 1.
+        e.open = false;
+        let z = e.net * e.net / e.removed.max(HEADING_VAR_MIN_RAD2);
+        self.heading_audits += 1;
+        // The mean of z is the likelihood's estimate of the factor λ by which the heading's errors
+        // exceed its variance (net ~ N(0, λ·removed)); exponentially weighted, starting from 1.
+        let w = 1.0 / cfg.heading_episodes.max(1) as f64;
+        self.heading_z += w * (z.min(cfg.max_scale) - self.heading_z);
+        // Until the mean is significantly above 1 (its 95 % quantile for a model that fits: an
+        // exponentially weighted mean of χ²₁ has the spread of χ²ₙ/n with n = (2 − w)/w) it is
+        // read as chance: a heading kept stiff where its corrections agree with its σ.
+        let n = ((2.0 - w) / w).round().max(1.0) as usize;
+        let significant = crate::nav::stats::chi2_quantile(n, 0.95) / n as f64;
+        let old = self.scales.heading;
+        self.scales.heading = if self.heading_z > significant {
+            self.heading_z.min(cfg.max_scale)
+        } else {
+            1.0
+        };
+        self.scales.heading != old
     }
 
     pub fn scales(&self) -> NoiseScales {
@@ -641,5 +762,56 @@ mod tests {
             ]
         );
         assert_eq!(a.divergences, 1);
+    }
+
+    /// Feeds `turns` heading episodes, each one fix that removes 3/4 of a (2°)² variance and
+    /// corrects the heading by a draw of `lambda` times the variance removed; returns the scale
+    /// after each.
+    fn audit(lambda: f64, turns: usize, seed: u64) -> Vec<f64> {
+        let mut a = Adapter::new(AdaptConfig::default());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let var = 2f64.to_radians().powi(2);
+        let n = Normal::new(0.0, (lambda * 0.75 * var).sqrt()).unwrap();
+        (0..turns)
+            .map(|k| {
+                // Straights between the turns: corrections that remove almost nothing.
+                for j in 1..20 {
+                    let t = 60.0 * k as f64 + j as f64;
+                    a.on_heading_correction(t, 0.0, var, var * 0.999);
+                }
+                a.on_heading_correction(60.0 * k as f64 + 30.0, n.sample(&mut rng), var, var / 4.0);
+                a.scales().heading
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_heading_audit_scales_the_gyro_noise_by_how_much_the_corrections_exceed_their_sigma() {
+        // A heading whose corrections agree with its σ: the scale stays 1 nearly always (the mean
+        // of z is read as chance below its 95 % quantile),
+        let fits = audit(1.0, 400, 3);
+        let scaled = fits.iter().filter(|s| **s > 1.0).count();
+        println!("model fits: scaled after {scaled} of 400 episodes");
+        // (measured 19: the 5 % a 95 % quantile lets through)
+        assert!(scaled < 35, "{scaled} of 400");
+        // corrections 9 times their variance: the scale follows to about 9,
+        let wrong = audit(9.0, 400, 4);
+        let m = wrong[50..].iter().sum::<f64>() / 350.0;
+        println!(
+            "corrections 9 × their variance: mean scale {m:.2}, first five {:?}",
+            &wrong[..5]
+        );
+        // (measured 7.89, the first episode already 2.8; each z is taken against the variance
+        // the straight's fixes removed too, 0.769 of it against the turn's 0.75)
+        assert!((6.5..9.5).contains(&m), "{m}");
+        assert!(wrong[..5].iter().any(|s| *s > 1.0), "{:?}", &wrong[..5]);
+        // and an episode that has not removed half the variance is not judged.
+        let mut a = Adapter::new(AdaptConfig::default());
+        for k in 0..50 {
+            a.on_heading_correction(k as f64, 0.2, 1e-3, 0.99e-3);
+            // The window (30 s) restarts the episode before the removals add up to half.
+        }
+        assert_eq!(a.heading_audits, 0);
+        assert_eq!(a.scales().heading, 1.0);
     }
 }

@@ -718,7 +718,7 @@ pub fn write_solution_row<W: Write>(w: &mut W, s: &Solution, calib: bool) -> std
     w.write_all(&b)
 }
 
-pub const REPORT_HEADER: &str = "t_s,kind,accepted,reason,nis,test_ratio,innov_0,innov_1,innov_2,innov_std_0,innov_std_1,innov_std_2,fading,r_scale_pos,r_scale_vel";
+pub const REPORT_HEADER: &str = "t_s,kind,accepted,reason,nis,test_ratio,innov_0,innov_1,innov_2,innov_std_0,innov_std_1,innov_std_2,fading,r_scale_pos,r_scale_vel,q_scale_gyro";
 
 /// Writes one measurement update report.
 pub fn write_report_row<W: Write>(
@@ -739,7 +739,7 @@ pub fn write_report_row<W: Write>(
         .unwrap_or_default();
     writeln!(
         w,
-        "{:.6},{kind},{},{reason},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3}",
+        "{:.6},{kind},{},{reason},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3},{:.3}",
         r.t_s,
         r.accepted as u8,
         r.nis,
@@ -752,7 +752,8 @@ pub fn write_report_row<W: Write>(
         r.innovation_std[2],
         noise.fading,
         noise.gnss_position,
-        noise.gnss_velocity
+        noise.gnss_velocity,
+        noise.heading
     )
 }
 

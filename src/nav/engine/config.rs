@@ -375,6 +375,9 @@ pub struct EngineStats {
     pub outliers: u64,
     /// Runs of agreeing rejected fixes that inflated the covariance (divergence).
     pub divergences: u64,
+    /// Heading episodes the audit judged, and the largest heading scale it reached.
+    pub heading_audits: u64,
+    pub max_heading_scale: f64,
     /// Starts without a stationary period.
     pub motion_starts: u64,
     /// Times the heading bank was run again with its fixes placed by the offset between the time

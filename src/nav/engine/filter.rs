@@ -128,6 +128,10 @@ impl Filter {
     pub fn add_block_variance(&mut self, base: usize, var: f64) {
         with_filter!(self, f => f.add_block_variance(base, var))
     }
+    /// Propagates the covariance over the IMU steps since its last propagation.
+    pub fn flush_covariance(&mut self) {
+        with_filter!(self, f => f.flush_covariance())
+    }
     /// Variance of the heading error (the down component of φ) [rad²].
     pub fn heading_variance(&self) -> f64 {
         with_filter!(self, f => f.p[(idx::ATT + 2, idx::ATT + 2)])

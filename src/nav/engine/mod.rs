@@ -603,7 +603,11 @@ impl Engine {
             }
             Phase::Running(f) => {
                 if self.model_dirty {
-                    f.set_model(effective_model(&self.base_model, &self.vib));
+                    f.set_model(effective_model(
+                        &self.base_model,
+                        &self.vib,
+                        self.adapter.scales().heading,
+                    ));
                     self.model_dirty = false;
                 }
                 f.predict(inc);
@@ -646,9 +650,10 @@ impl Engine {
         }
     }
 
-    /// The process model in force: the spec's, floored by the measured vibration.
+    /// The process model in force: the spec's, floored by the measured vibration, the gyro's
+    /// scaled by the heading audit.
     pub fn process_model(&self) -> ProcessModel {
-        effective_model(&self.base_model, &self.vib)
+        effective_model(&self.base_model, &self.vib, self.adapter.scales().heading)
     }
 
     /// The adaptive noise scales in force.
@@ -807,7 +812,7 @@ fn bank_noise_floor(vib: &VibrationMeter) -> Option<(f64, f64)> {
 }
 
 /// The spec's process model floored by the measured vibration.
-fn effective_model(base: &ProcessModel, vib: &VibrationMeter) -> ProcessModel {
+fn effective_model(base: &ProcessModel, vib: &VibrationMeter, heading_scale: f64) -> ProcessModel {
     let mut m = *base;
     if let Some(v) = vib.floor() {
         for i in 0..3 {
@@ -815,5 +820,7 @@ fn effective_model(base: &ProcessModel, vib: &VibrationMeter) -> ProcessModel {
             m.q_accel[i] = m.q_accel[i].max(v.q_accel[i]);
         }
     }
+    m.q_gyro *= heading_scale;
+    m.gyro_bias.q *= heading_scale;
     m
 }

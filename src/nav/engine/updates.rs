@@ -8,7 +8,7 @@ use super::super::align::aligner::MonitorAction;
 use super::super::eskf::{InitialSigma, MeasKind, RejectReason, SensorErrors, UpdateReport};
 use super::super::gnss::{GnssFix, check_position, check_sigma, check_velocity};
 use super::super::mech::NavState;
-use super::super::rotation::{euler_from_quat, quat_from_euler};
+use super::super::rotation::{euler_from_quat, quat_from_euler, wrap_pi};
 use super::{Engine, EngineStats, Filter, PENDING_MAX, Phase, T_EPS, YawInit};
 use nalgebra::Vector3;
 
@@ -283,6 +283,9 @@ impl Engine {
                 }
             }
             Phase::Running(filter) => {
+                filter.flush_covariance();
+                let yaw_before = euler_from_quat(&filter.nav().q_nb).2;
+                let var_before = filter.heading_variance();
                 let scales = self.adapter.scales();
                 let std_p = std_p * scales.gnss_position.sqrt();
                 let std_v = std_v * scales.gnss_velocity.sqrt();
@@ -369,6 +372,22 @@ impl Engine {
                         done.push(r);
                     }
                 }
+                // The heading audit: a net correction the heading's σ did not allow means the
+                // gyro bias (which a straight flight leaves unobserved) was known less well
+                // than the filter believed.
+                let yaw_after = euler_from_quat(&filter.nav().q_nb).2;
+                if self.adapter.on_heading_correction(
+                    fix.t_s,
+                    wrap_pi(yaw_after - yaw_before),
+                    var_before,
+                    filter.heading_variance(),
+                ) {
+                    self.stats.max_heading_scale = self
+                        .stats
+                        .max_heading_scale
+                        .max(self.adapter.scales().heading);
+                }
+                self.stats.heading_audits = self.adapter.heading_audits;
             }
         }
         self.model_dirty = true;
