@@ -71,8 +71,9 @@ fn ptys_to_node_to_zenoh_and_the_recording_replays_bit_for_bit() {
         assert!((unix0..unix1).contains(&p.t_host_unix_ns));
     }
     assert!((mono0..mono1).contains(&h.t_host_ns) && (unix0..unix1).contains(&h.t_host_unix_ns));
-    // The adaptation figures in health (2.1): a scale in force, never zero from this node.
+    // The adaptation figures in health (2.1, 2.2): a scale in force, never zero from this node.
     assert!(h.fading >= 1.0 && h.gnss_pos_noise_scale > 0.0, "{h:?}");
+    assert!(h.gyro_noise_scale >= 1.0, "{h:?}");
     // The node's own latency (last byte in → pose out), over the periods that had IMU samples.
     let lat: Vec<f32> = r
         .health
@@ -469,7 +470,7 @@ fn the_node_announces_itself_and_labels_its_payloads() {
     assert!(!g.1.is_empty());
     assert!(
         g.1.iter()
-            .all(|e| e == "application/octet-stream;navfuse.Pose.v2.1"),
+            .all(|e| e == "application/octet-stream;navfuse.Pose.v2.2"),
         "{:?}",
         g.1
     );

@@ -209,6 +209,7 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
             resets: 0,
             reinits: 300,
             imu_gaps: u64::MAX,
+            gyro_noise_scale: 3.25,
         },
         Health {
             schema: SCHEMA_VERSION,
@@ -239,6 +240,7 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
             resets: 0,
             reinits: 0,
             imu_gaps: 0,
+            gyro_noise_scale: 1.0,
         },
     ];
     let got = decode(
@@ -272,8 +274,9 @@ fn the_python_decoder_reads_every_message_as_rust_does() {
     }
 }
 
-/// Bytes of the fields 2.1 appended to `Health` when they are small: 3 f32 + 5 one-byte varints.
-const HEALTH_2_1_TAIL: usize = 3 * 4 + 5;
+/// Bytes of the fields 2.1 and 2.2 appended to `Health` when they are small: 3 f32 + 5 one-byte
+/// varints, and one f32.
+const HEALTH_2_1_TAIL: usize = 3 * 4 + 5 + 4;
 
 fn health_message() -> Vec<u8> {
     Health {
@@ -305,6 +308,7 @@ fn health_message() -> Vec<u8> {
         resets: 3,
         reinits: 4,
         imu_gaps: 5,
+        gyro_noise_scale: 1.5,
     }
     .encode()
 }
@@ -341,6 +345,7 @@ fn the_python_decoder_refuses_bad_bytes_with_a_message() {
     assert_eq!(got[0]["minor"], 0);
     assert_eq!(got[0]["fading"], 0.0);
     assert_eq!(got[0]["imu_gaps"], 0);
+    assert_eq!(got[0]["gyro_noise_scale"], 0.0);
     assert_eq!(got[0]["latency_max_us"], 7.0);
     let mut bad_mode = good.clone();
     *bad_mode.last_mut().unwrap() = 9;

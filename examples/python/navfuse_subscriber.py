@@ -23,7 +23,7 @@ import sys
 # major is refused; a newer minor has fields appended at the end, which are ignored; an older minor
 # lacks the newest fields, which read as zero.
 SCHEMA_VERSION = 2
-SCHEMA_MINOR = 1
+SCHEMA_MINOR = 2
 MINOR_PADDING = 128
 MODES = ["align", "nav", "coast", "degraded"]
 
@@ -211,6 +211,8 @@ def decode_health(data: bytes) -> dict:
     m["gnss_vel_noise_scale"] = r.f32()
     for k in ("outliers", "divergences", "resets", "reinits", "imu_gaps"):
         m[k] = r.u64()
+    # appended in 2.2
+    m["gyro_noise_scale"] = r.f32()
     return _done(r, m)
 
 
@@ -255,9 +257,10 @@ def human(kind: str, m: dict) -> str:
             "%s %s %.0f Hz errors %d lost %d" % (
                 p["name"], "up" if p["connected"] else "DOWN", p["rate_hz"], p["parse_errors"], p["lost_count"])
             for p in m["ports"])
-        return "health #%d %s | %s | GNSS %s σh %.2f m | fading %.2f R×(%.2f, %.2f) divergences %d resets %d" % (
+        return "health #%d %s | %s | GNSS %s σh %.2f m | fading %.2f R×(%.2f, %.2f) Q_gyro×%.2f divergences %d resets %d" % (
             m["seq"], m["mode"], ports, m["gnss_quality"], m["gnss_std_h_m"], m["fading"],
-            m["gnss_pos_noise_scale"], m["gnss_vel_noise_scale"], m["divergences"], m["resets"])
+            m["gnss_pos_noise_scale"], m["gnss_vel_noise_scale"], m["gyro_noise_scale"], m["divergences"],
+            m["resets"])
     return json.dumps(m)
 
 

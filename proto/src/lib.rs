@@ -27,8 +27,9 @@ pub mod solution;
 /// Major version of the message layouts below: bumped on any change an older decoder cannot read.
 pub const SCHEMA_VERSION: u16 = 2;
 /// Minor version: bumped when fields are appended at the end of a message (see the crate docs).
-/// 2.1 appended the filter's adaptation figures to [`Health`].
-pub const SCHEMA_MINOR: u16 = 1;
+/// 2.1 appended the filter's adaptation figures to [`Health`], 2.2 the heading audit's gyro noise
+/// scale.
+pub const SCHEMA_MINOR: u16 = 2;
 
 /// Seconds from 1970-01-01 00:00:00 TAI to the GPS epoch (1980-01-06 00:00:00 UTC = 00:00:19 TAI).
 pub const GPS_EPOCH_TAI_S: u64 = 315_964_819;
@@ -70,7 +71,7 @@ pub mod keys {
 }
 
 /// The Zenoh encoding every payload carries: `application/octet-stream` with this schema, e.g.
-/// `navfuse.Pose.v2.1` — a subscriber can tell the message type and layout version before decoding.
+/// `navfuse.Pose.v2.2` — a subscriber can tell the message type and layout version before decoding.
 pub fn encoding_schema(message: &str) -> String {
     format!("navfuse.{message}.v{SCHEMA_VERSION}.{SCHEMA_MINOR}")
 }
@@ -208,6 +209,10 @@ pub struct Health {
     pub resets: u64,
     pub reinits: u64,
     pub imu_gaps: u64,
+    // ---- appended in 2.2 (zero from an older sender) ----
+    /// The heading audit's scale on the gyro's process noise (1: as configured; above 1 when the
+    /// heading's corrections in turns were larger than its σ allowed); 0: not reported.
+    pub gyro_noise_scale: f32,
 }
 
 /// The reply of the status queryable.
@@ -246,7 +251,7 @@ impl std::fmt::Display for DecodeError {
 impl std::error::Error for DecodeError {}
 
 /// Zero bytes appended to a message of an older minor version: room for every field appended since
-/// 2.0 (the largest, 2.1's `Health` tail, takes at most 62 bytes).
+/// 2.0 (the largest, `Health`'s tail of 2.1 and 2.2, takes at most 66 bytes).
 const MINOR_PADDING: usize = 128;
 
 /// A message with a schema field.
@@ -357,7 +362,7 @@ mod tests {
         assert_eq!(Pose::decode(&b[..5]), Err(DecodeError::Malformed));
         assert_eq!(Pose::decode(&[]), Err(DecodeError::Malformed));
         assert_eq!(keys::pose("heli1"), "navfuse/heli1/pose");
-        assert_eq!(encoding_schema("Pose"), "navfuse.Pose.v2.1");
+        assert_eq!(encoding_schema("Pose"), "navfuse.Pose.v2.2");
     }
 
     #[test]
@@ -477,16 +482,17 @@ mod tests {
             resets: 0,
             reinits: 2,
             imu_gaps: 7,
+            gyro_noise_scale: 2.5,
         }
     }
 
     #[test]
     fn an_older_decoder_reads_a_newer_minor_version() {
-        // A subscriber built against 2.0 receives 2.1: it reads the fields it knows, the appended
+        // A subscriber built against 2.0 receives 2.2: it reads the fields it knows, the appended
         // ones are ignored (the evolution rule of the crate docs).
         let new = health();
-        let old = HealthV2_0::decode(&new.encode()).expect("2.0 decoder reads 2.1");
-        assert_eq!(old.minor, 1);
+        let old = HealthV2_0::decode(&new.encode()).expect("2.0 decoder reads 2.2");
+        assert_eq!(old.minor, 2);
         assert_eq!(old.seq, new.seq);
         assert_eq!(old.ports, new.ports);
         assert_eq!(old.gnss_quality, new.gnss_quality);
@@ -518,7 +524,7 @@ mod tests {
             latency_p99_us: new.latency_p99_us,
             latency_max_us: new.latency_max_us,
         };
-        let read = Health::decode(&old.encode()).expect("2.1 decoder reads 2.0");
+        let read = Health::decode(&old.encode()).expect("2.2 decoder reads 2.0");
         let expect = Health {
             minor: 0,
             fading: 0.0,
@@ -529,6 +535,7 @@ mod tests {
             resets: 0,
             reinits: 0,
             imu_gaps: 0,
+            gyro_noise_scale: 0.0,
             ..new
         };
         assert_eq!(read, expect);

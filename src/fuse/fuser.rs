@@ -776,6 +776,7 @@ impl Fuser {
             resets: st.resets,
             reinits: st.reinits,
             imu_gaps: st.imu_gaps,
+            gyro_noise_scale: noise.heading as f32,
         }
     }
 

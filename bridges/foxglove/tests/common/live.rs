@@ -198,5 +198,6 @@ pub fn health(k: u64, t: u64) -> Health {
         resets: 0,
         reinits: 0,
         imu_gaps: 0,
+        gyro_noise_scale: 1.0,
     }
 }
