@@ -850,6 +850,18 @@ mod tests {
         assert!(e.to_string().contains("filter.states"), "{e}");
         let e = Config::from_toml("[gnss]\nstd_scale = -1\n").unwrap_err();
         assert!(e.to_string().contains("gnss.std_scale"), "{e}");
+        for bad in [
+            "heading_observed_share = 1.0",
+            "heading_observed_share = nan",
+        ] {
+            let e = Config::from_toml(&format!("[adapt]\n{bad}\n")).unwrap_err();
+            assert!(
+                e.to_string().contains("adapt.heading_observed_share"),
+                "{e}"
+            );
+        }
+        let e = Config::from_toml("[adapt]\nheading_window_s = 0\n").unwrap_err();
+        assert!(e.to_string().contains("adapt.heading_window_s"), "{e}");
         let e = Config::from_toml("[init]\ninitial_yaw = \"north-ish\"\n").unwrap_err();
         assert!(e.to_string().contains("init.initial_yaw"), "{e}");
         assert!(matches!(
