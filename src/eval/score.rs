@@ -119,6 +119,10 @@ pub struct RunScore {
     /// The largest gyro noise scale the heading audit reached (1: none).
     #[serde(default)]
     pub gyro_noise_scale_max: f64,
+    /// Mean of (yaw error / σ_yaw)² over the epochs with a σ (expectation 1 when the published σ
+    /// fits; the "within a factor 2" is 0.5 … 2).
+    #[serde(default)]
+    pub nees_yaw: Option<f64>,
 }
 
 /// Thresholds of the score.
@@ -180,6 +184,7 @@ pub struct RunScorer<'a> {
     within_pos: (u64, u64),
     within_yaw: (u64, u64),
     nees: Acc,
+    nees_yaw: Acc,
     false_conf: u64,
     t_nav: Option<f64>,
     non_finite: u64,
@@ -217,6 +222,7 @@ impl<'a> RunScorer<'a> {
             within_pos: (0, 0),
             within_yaw: (0, 0),
             nees: Acc::default(),
+            nees_yaw: Acc::default(),
             false_conf: 0,
             t_nav: None,
             non_finite: 0,
@@ -303,6 +309,7 @@ impl<'a> RunScorer<'a> {
                     if yd.abs() <= 3.0 * s {
                         self.within_yaw.0 += 1;
                     }
+                    self.nees_yaw.push((yd / s).powi(2));
                     if s < self.cfg.confident_deg && yd.abs() > self.cfg.wrong_deg {
                         self.false_conf += 1;
                     }
@@ -435,6 +442,7 @@ impl<'a> RunScorer<'a> {
             divergences: st.divergences,
             fix_rejected_fraction: fix_rejected,
             gyro_noise_scale_max: st.max_heading_scale.max(1.0),
+            nees_yaw: self.nees_yaw.stats().map(|s| s.mean),
         }
     }
 }
@@ -581,6 +589,15 @@ mod tests {
             r.nees_pos
         );
         assert_eq!(r.within_3sigma_pos, Some(0.0));
+        // The heading's: 3° off with σ 1.5°, NEES 4; with σ 6°, 0.25.
+        let r = score(|k| est(k, 0.0, 3.0, 1.0, 1.5));
+        assert!((r.nees_yaw.unwrap() - 4.0).abs() < 1e-9, "{:?}", r.nees_yaw);
+        let r = score(|k| est(k, 0.0, 3.0, 1.0, 6.0));
+        assert!(
+            (r.nees_yaw.unwrap() - 0.25).abs() < 1e-9,
+            "{:?}",
+            r.nees_yaw
+        );
     }
 
     #[test]

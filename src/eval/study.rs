@@ -805,6 +805,7 @@ fn score_columns() -> Vec<String> {
         "divergences",
         "fix_rejected_fraction",
         "gyro_noise_scale_max",
+        "nees_yaw",
     ] {
         c.push(s.into());
     }
@@ -855,6 +856,7 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(Some(s.divergences as f64)),
         n(s.fix_rejected_fraction),
         n(Some(s.gyro_noise_scale_max)),
+        n(s.nees_yaw),
     ]);
     f
 }
