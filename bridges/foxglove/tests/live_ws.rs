@@ -345,7 +345,8 @@ fn a_live_node_is_served_over_foxglove_s_websocket_to_an_independent_client() {
     // Relayed as it comes, not batched: the middle pose arrives within a few ms (measured 0.77–0.94
     // at the Python client), and no frame waits for the previous one's ACK (Nagle's algorithm on the
     // server's socket held them up to 40 ms: Rust client p99 34 ms; measured 0.80–1.14 ms without,
-    // 5.7 ms while the machine compiled alongside: the limit tells the two apart under load).
+    // 5.7 ms while the machine compiled alongside, 8.1 ms with a Monte Carlo study and a build on
+    // both cores: the limit tells the two apart under load).
     assert!(pct(0.5) < 4_000, "{ages_us:?}");
-    assert!(rpct(0.99) < 8_000, "{rust_us:?}");
+    assert!(rpct(0.99) < 15_000, "{rust_us:?}");
 }
