@@ -222,7 +222,7 @@ fn error_series(trace: &[TracePoint]) -> Vec<(f64, [f64; 4], [f64; 4])> {
 
 fn definitions(d: &mut Doc) {
     d.h(2, "Definitions");
-    d.p("Errors are estimate − truth at every IMU epoch. **Relative errors** (the seed's): |3-D position error| / the largest distance from the start, |roll| and |pitch| / 90°, |heading| / 180°; mean and σ over the run. **Absolute errors**: horizontal and vertical position, velocity, |roll|, |pitch|, |yaw|: mean, σ, RMS and max over the run (`whole_*`) and over its last two thirds (`steady_*`). **Convergence time**: from the start until |yaw error| stays below the study's threshold to the end. **Heading slope**: least-squares slope of |yaw error| over the last two thirds [°/min]. **Consistency**: share of epochs with N, E, D all within 3σ; the same for yaw; mean position NEES (3 when consistent). **False confidence**: σ_yaw < 2° while the yaw error exceeds 5°. **Diverged**: a non-finite solution, no solution, over 1 % of the IMU samples impossible (the engine rejects them), or a horizontal error beyond max(1 km, 50 × GNSS σ). The per-run CSV holds every score (`runs*.csv`); the code is `src/eval/score.rs`.".to_string());
+    d.p("Errors are estimate − truth at every IMU epoch. **Relative errors** (the seed's): |3-D position error| / the largest distance from the start, |roll| and |pitch| / 90°, |heading| / 180°; mean and σ over the run. **Absolute errors**: horizontal and vertical position, velocity, |roll|, |pitch|, |yaw|: mean, σ, RMS and max over the run (`whole_*`) and over its last two thirds (`steady_*`). **Convergence time**: from the start until |yaw error| stays below the study's threshold to the end. **Heading slope**: least-squares slope of |yaw error| over the last two thirds [°/min]. **Consistency**: share of epochs with N, E, D all within 3σ; the same for yaw; mean position NEES (3 when consistent) and yaw NEES (1); a run is \"within a factor 2\" with a position NEES in 1.5–6 and a yaw NEES in 0.5–2. **False confidence**: σ_yaw < 2° while the yaw error exceeds 5°. **Diverged**: a non-finite solution, no solution, over 1 % of the IMU samples impossible (the engine rejects them), or a horizontal error beyond max(1 km, 50 × GNSS σ). The per-run CSV holds every score (`runs*.csv`); the code is `src/eval/score.rs`.".to_string());
 }
 
 /// The report of one flight (`navfuse eval run`).
@@ -303,6 +303,7 @@ pub fn run_report(title: &str, score: &RunScore, trace: &[TracePoint]) -> Report
             vec!["within 3σ (N, E, D)".into(), pct(score.within_3sigma_pos)],
             vec!["within 3σ (yaw)".into(), pct(score.within_3sigma_yaw)],
             vec!["position NEES (mean)".into(), fmt(score.nees_pos)],
+            vec!["yaw NEES (mean)".into(), fmt(score.nees_yaw)],
             vec![
                 "false-confidence epochs".into(),
                 score.false_confidence_epochs.to_string(),

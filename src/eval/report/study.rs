@@ -28,6 +28,13 @@ pub struct ShardTiming {
 }
 
 /// The values of `col` of the rows (finite only).
+/// Runs whose `name` lies in `lo ..= hi` (a consistency band).
+fn within(rows: &[&RunRow], c: &Columns, name: &str, lo: f64, hi: f64) -> usize {
+    rows.iter()
+        .filter(|r| r.get(c, name).is_some_and(|v| (lo..=hi).contains(&v)))
+        .count()
+}
+
 fn col(rows: &[&RunRow], c: &Columns, name: &str) -> Vec<f64> {
     rows.iter().filter_map(|r| r.get(c, name)).collect()
 }
@@ -293,6 +300,13 @@ pub fn study_report(
                         .filter(|r| r.get(&c, "false_confidence") == Some(1.0))
                         .count()
                         .to_string(),
+                    fmt(median(&col(&rs, &c, "nees_pos"))),
+                    fmt(median(&col(&rs, &c, "nees_yaw"))),
+                    format!(
+                        "{} / {}",
+                        within(&rs, &c, "nees_pos", 1.5, 6.0),
+                        within(&rs, &c, "nees_yaw", 0.5, 2.0)
+                    ),
                 ]);
             }
         }
@@ -309,6 +323,9 @@ pub fn study_report(
                 "converged",
                 "diverged",
                 "false conf.",
+                "position NEES",
+                "yaw NEES",
+                "NEES within ×2 (position / yaw)",
             ],
             table_rows,
         );
