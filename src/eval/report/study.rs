@@ -87,6 +87,25 @@ pub fn study_report(
         let parts: Vec<String> = by.iter().map(|(k, n)| format!("{n} {k}")).collect();
         d.p(format!("Diverged runs by reason: {}.", parts.join("; ")));
     }
+    // The consistency criterion, over the whole report: NEES within a factor 2 of its
+    // expectation (position 1.5–6, yaw 0.5–2), and on which side the others lie.
+    let all: Vec<&RunRow> = rows.iter().collect();
+    let side = |name: &str, lo: f64, hi: f64| {
+        let v = col(&all, &c, name);
+        (
+            v.iter().filter(|x| (lo..=hi).contains(*x)).count(),
+            v.iter().filter(|x| **x < lo).count(),
+            v.iter().filter(|x| **x > hi).count(),
+            v.len(),
+        )
+    };
+    let (pi, pu, po, pn) = side("nees_pos", 1.5, 6.0);
+    let (yi, yu, yo, yn) = side("nees_yaw", 0.5, 2.0);
+    if pn + yn > 0 {
+        d.p(format!(
+            "Consistency: position NEES within a factor 2 of its expectation (1.5–6) in {pi} of {pn} runs ({pu} under-, {po} overconfident); yaw NEES (0.5–2) in {yi} of {yn} ({yu} under-, {yo} overconfident)."
+        ));
+    }
     if !timing.is_empty() {
         d.table(
             &[
