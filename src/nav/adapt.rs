@@ -56,7 +56,7 @@
 //! episode began with (a turn), or restarts after `heading_window_s`. For a filter whose model fits,
 //! the net correction has the variance removed, so z = net² / removed has mean 1, and the mean of z
 //! over the episodes is the likelihood's estimate of the factor λ by which the heading's errors exceed
-//! its σ (net ~ N(0, λ·removed)). Its exponentially weighted mean over `heading_episodes` episodes,
+//! its σ (net ~ N(0, λ·removed)). Its exponentially weighted mean over `heading_episodes` episodes
 //! multiplies the gyro's process noise (white noise and bias driving noise), bounded to
 //! `max_scale`, so that on the next straight the heading's σ grows as its error does — once it is
 //! significantly above 1 (its 95 % quantile for a model that fits, χ²ₙ/n with n = (2 − w)/w the
@@ -329,7 +329,7 @@ pub struct Adapter {
     pub divergences: u64,
     /// The heading episode so far (see [`Adapter::on_heading_correction`]).
     heading: HeadingEpisode,
-    /// Exponentially weighted mean of the drift episodes' normalized net corrections.
+    /// Exponentially weighted mean of the episodes' normalized net corrections.
     heading_z: f64,
     /// Episodes completed.
     pub heading_audits: u64,
@@ -374,15 +374,14 @@ impl Adapter {
     }
 
     /// One fix's updates changed the heading by `correction_rad` and its variance from
-    /// `var_before` to `var_after` [rad²]. Returns true when the heading scale changed (the process
-    /// model must be rebuilt).
+    /// `var_before` to `var_after` [rad²]; the scale in force is [`NoiseScales::heading`].
     pub fn on_heading_correction(
         &mut self,
         t_s: f64,
         correction_rad: f64,
         var_before: f64,
         var_after: f64,
-    ) -> bool {
+    ) {
         let cfg = self.cfg;
         let removed = var_before - var_after;
         let usable = cfg.enabled
@@ -392,7 +391,7 @@ impl Adapter {
             && removed.is_finite()
             && var_before > 0.0;
         if !usable {
-            return false;
+            return;
         }
         let e = &mut self.heading;
         if !e.open || t_s - e.t0 > cfg.heading_window_s {
@@ -408,7 +407,7 @@ impl Adapter {
         // A fading factor or a heading reset raises the variance at an update: not removed.
         e.removed += removed.max(0.0);
         if e.removed < cfg.heading_observed_share * e.var0 {
-            return false;
+            return;
         }
         // The heading was observed. For a filter whose model fits, the net correction has the
         // variance the updates removed (the corrections K·ν of white innovations are uncorrelated),
@@ -425,13 +424,11 @@ impl Adapter {
         // read as chance: a heading kept stiff where its corrections agree with its σ.
         let n = ((2.0 - w) / w).round().max(1.0) as usize;
         let significant = crate::nav::stats::chi2_quantile(n, 0.95) / n as f64;
-        let old = self.scales.heading;
         self.scales.heading = if self.heading_z > significant {
             self.heading_z.min(cfg.max_scale)
         } else {
             1.0
         };
-        self.scales.heading != old
     }
 
     pub fn scales(&self) -> NoiseScales {
@@ -792,8 +789,8 @@ mod tests {
         let fits = audit(1.0, 400, 3);
         let scaled = fits.iter().filter(|s| **s > 1.0).count();
         println!("model fits: scaled after {scaled} of 400 episodes");
-        // (measured 19: the 5 % a 95 % quantile lets through)
-        assert!(scaled < 35, "{scaled} of 400");
+        // (measured 19: the 5 % a 95 % quantile lets through; 28 is that 5 % plus 2σ of a count of 20)
+        assert!(scaled < 28, "{scaled} of 400");
         // corrections 9 times their variance: the scale follows to about 9,
         let wrong = audit(9.0, 400, 4);
         let m = wrong[50..].iter().sum::<f64>() / 350.0;

@@ -28,15 +28,16 @@ pub struct ShardTiming {
 }
 
 /// The values of `col` of the rows (finite only).
-/// Runs whose `name` lies in `lo ..= hi` (a consistency band).
-fn within(rows: &[&RunRow], c: &Columns, name: &str, lo: f64, hi: f64) -> usize {
-    rows.iter()
-        .filter(|r| r.get(c, name).is_some_and(|v| (lo..=hi).contains(&v)))
-        .count()
-}
-
 fn col(rows: &[&RunRow], c: &Columns, name: &str) -> Vec<f64> {
     rows.iter().filter_map(|r| r.get(c, name)).collect()
+}
+
+/// Runs whose `name` lies in `lo ..= hi` (a consistency band).
+fn within(rows: &[&RunRow], c: &Columns, name: &str, lo: f64, hi: f64) -> usize {
+    col(rows, c, name)
+        .iter()
+        .filter(|v| (lo..=hi).contains(*v))
+        .count()
 }
 
 const HEADING: &str = "rel_heading_mean";
@@ -93,7 +94,7 @@ pub fn study_report(
     let side = |name: &str, lo: f64, hi: f64| {
         let v = col(&all, &c, name);
         (
-            v.iter().filter(|x| (lo..=hi).contains(*x)).count(),
+            within(&all, &c, name, lo, hi),
             v.iter().filter(|x| **x < lo).count(),
             v.iter().filter(|x| **x > hi).count(),
             v.len(),

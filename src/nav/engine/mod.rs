@@ -811,7 +811,8 @@ fn bank_noise_floor(vib: &VibrationMeter) -> Option<(f64, f64)> {
         .map(|v| (v.q_accel[0].max(v.q_accel[1]), v.q_gyro[2]))
 }
 
-/// The spec's process model floored by the measured vibration.
+/// The spec's process model floored by the measured vibration, the gyro's (white noise and bias
+/// driving noise) scaled by the heading audit.
 fn effective_model(base: &ProcessModel, vib: &VibrationMeter, heading_scale: f64) -> ProcessModel {
     let mut m = *base;
     if let Some(v) = vib.floor() {

@@ -135,7 +135,7 @@ impl Engine {
         // told apart only by the velocity error a heading error builds up over the turn, which a large
         // velocity random walk hides — with the state on, the mismatch study's 3–5 m/s² vibration
         // left the position 4–6 times overconfident and the heading 3–4 times worse.
-        let q_max = effective_model(&self.base_model, &self.vib, 1.0)
+        let q_max = effective_model(&self.base_model, &self.vib, self.adapter.scales().heading)
             .q_accel
             .iter()
             .fold(0.0f64, |m, q| m.max(*q));

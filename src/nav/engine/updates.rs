@@ -373,20 +373,17 @@ impl Engine {
                     }
                 }
                 // The heading audit: a net correction the heading's σ did not allow means the
-                // gyro bias (which a straight flight leaves unobserved) was known less well
-                // than the filter believed.
+                // gyro (whose errors a straight flight leaves unobserved) is worse than the
+                // filter's model; the model is rebuilt with the new scale below.
                 let yaw_after = euler_from_quat(&filter.nav().q_nb).2;
-                if self.adapter.on_heading_correction(
+                self.adapter.on_heading_correction(
                     fix.t_s,
                     wrap_pi(yaw_after - yaw_before),
                     var_before,
                     filter.heading_variance(),
-                ) {
-                    self.stats.max_heading_scale = self
-                        .stats
-                        .max_heading_scale
-                        .max(self.adapter.scales().heading);
-                }
+                );
+                let heading_scale = self.adapter.scales().heading;
+                self.stats.max_heading_scale = self.stats.max_heading_scale.max(heading_scale);
                 self.stats.heading_audits = self.adapter.heading_audits;
             }
         }
