@@ -209,7 +209,7 @@ fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
     // first turn the late velocities turn 3.3 or 6.6° behind the IMU, more than the bank's hand-over σ,
     let mut sc = Scenario::builtin("s-turns").unwrap();
     sc.gnss.rate_hz = 1.0;
-    for (latency_s, nav_limit_s, end_limit_deg) in [(0.1, 97.0, 0.18), (0.2, 150.0, 0.15)] {
+    for (latency_s, nav_limit_s, end_limit_deg) in [(0.1, 97.0, 0.18), (0.2, 150.0, 0.19)] {
         sc.gnss.latency_s = latency_s;
         let traj = sc.trajectory().unwrap();
         let truth = truth_records(&traj);
@@ -235,7 +235,9 @@ fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
         // THEN the bank, run again over its record with its fixes placed by the offset the timing
         // estimator finds in that turn, hands over after it at 0.1 s and after the second turn at
         // 0.2 s, and the filter's time-offset state takes the offset over (measured: nav at
-        // 86.9–93.9 s, yaw error at the end ≤ 0.15° at 0.1 s; 144.8–145.8 s, ≤ 0.12° at 0.2 s; no
+        // 86.9–93.9 s, yaw error at the end ≤ 0.13° at 0.1 s; 144.8–145.8 s, ≤ 0.16° at 0.2 s (0.12°
+        // before the heading audit took the scale in force into its estimate: seed 1's gyro noise
+        // is scaled, its heading less stiff at the end); no
         // confidently wrong epoch; before the replay nav at 145.0–146.9 s for five of the six 0.1 s
         // seeds, 92.9 s for the sixth, and 145.8–147.8 s at 0.2 s),
         assert!(worst_nav < nav_limit_s, "{latency_s} s: {worst_nav}");
@@ -549,15 +551,17 @@ fn the_heading_audit_raises_the_gyro_noise_when_turns_show_the_heading_worse_tha
     }
     println!("in all: {wrong_off} without, {wrong_on} with; {scaled} of 12 runs scaled");
     // THEN the audit scales the gyro's noise in nearly every run (measured: 11 of 12, largest scales
-    // 2.2–7.0) and leaves less than half the epochs confidently wrong (measured: 7 892 → 3 613; the
-    // rest come before the first turn that shows the drift, or while the scale catches up).
+    // 2.8–17.1) and leaves a seventh of the epochs confidently wrong (measured: 7 892 → 1 091; the
+    // rest come before the first turn that shows the drift, or while the scale catches up; 3 613
+    // while the audit averaged z without the scale in force, settling at the square root of the
+    // factor — largest scales 2.2–7.0).
     assert!(scaled >= 10, "{scaled}");
     assert!(
         wrong_off > 6500,
         "the scenario no longer shows the problem: {wrong_off}"
     );
     assert!(
-        wrong_on < 4200,
+        wrong_on < 1500,
         "{wrong_on} (without the audit {wrong_off})"
     );
 }

@@ -582,8 +582,9 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
 #[test]
 fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
     // Measured (epochs with σ_yaw < 2° and more than 5° off; the largest error among the confident):
-    // the default and the datasheet (which gets the default's bias terms) 0, 2.57°; KF-GINS noise 0,
-    // 2.26° (2.78° and 2.22° before the heading audit, which scales the gyro noise by up to 3 in
+    // the default and the datasheet (which gets the default's bias terms) 0, 2.48°; KF-GINS noise 0,
+    // 2.32° (2.57° and 2.26° while the audit averaged z without the scale in force; 2.78° and
+    // 2.22° before the heading audit, which scales the gyro noise by up to 3 in
     // this walk's tight turns; before the position's R took the RTK-float stretch's correlated errors instead of
     // fading: 3.90° and 3.76°, and 5 398 instead of 12 126 confident epochs). Against the heading carried back through the vertical rate (this file's reference before,
     // off by degrees in the walk's tilted tight turns) the default and the datasheet showed 76.
@@ -774,11 +775,12 @@ fn calibrate_on_the_walk_gives_a_config_that_navigates_it() {
         r.errors.horizontal_m.max,
         r.sum.engine.resets
     );
-    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off, the largest confident error 3.54°
-    // (3.13–3.16° before the heading audit; 3.80° before the position's R took the float stretch's correlated errors; against the
+    // Measured: 0 epochs with σ_yaw < 2° and more than 5° off, the largest confident error 3.76°
+    // (3.54° while the audit averaged z without the scale in force, 3.13–3.16° before the heading
+    // audit; 3.80° before the position's R took the float stretch's correlated errors; against the
     // vertical-rate reference of before: 4.38°, and 76 epochs with the default config).
     assert_eq!(wrong, 0, "{wrong} epochs confidently wrong");
-    assert!(worst < 3.9, "largest confident error {worst}°");
+    assert!(worst < 4.1, "largest confident error {worst}°");
     assert_eq!(r.sum.engine.resets, 0);
     assert!(r.errors.horizontal_m.max < 0.2);
 }

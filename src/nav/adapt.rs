@@ -56,13 +56,15 @@
 //! episode began with (a turn), or restarts after `heading_window_s`. For a filter whose model fits,
 //! the net correction has the variance removed, so z = net² / removed has mean 1, and the mean of z
 //! over the episodes is the likelihood's estimate of the factor λ by which the heading's errors exceed
-//! its σ (net ~ N(0, λ·removed)). Its exponentially weighted mean over `heading_episodes` episodes
+//! its σ (net ~ N(0, λ·removed)). That σ is the scaled model's: the factor the noise needs is the
+//! scale in force times z, whose exponentially weighted mean over `heading_episodes` episodes
 //! multiplies the gyro's process noise (white noise and bias driving noise), bounded to
 //! `max_scale`, so that on the next straight the heading's σ grows as its error does — once it is
 //! significantly above 1 (its 95 % quantile for a model that fits, χ²ₙ/n with n = (2 − w)/w the
 //! episodes the weighting spans); below, it is chance and the scale is 1. In the mismatch study it
-//! cut the confidently wrong epochs of the default cells from 23 441 to 7 060 (README, *The mismatch
-//! study*); the drive and the walk never pass the test.
+//! cut the confidently wrong epochs of the default cells from 23 441 to 3 943 (README, *The mismatch
+//! study*); the drive never passes the test, the walk's tight turns with the default spec scale by
+//! up to 5.
 //!
 //! **Divergence vs outlier.** A fix the gate rejects is an outlier when the next one is accepted. When
 //! `diverge_epochs` consecutive fixes of one kind over at least `diverge_min_s` are rejected and their
@@ -416,9 +418,13 @@ impl Adapter {
         let z = e.net * e.net / e.removed.max(HEADING_VAR_MIN_RAD2);
         self.heading_audits += 1;
         // The mean of z is the likelihood's estimate of the factor λ by which the heading's errors
-        // exceed its variance (net ~ N(0, λ·removed)); exponentially weighted, starting from 1.
+        // exceed its variance (net ~ N(0, λ·removed)); exponentially weighted, starting from 1. The
+        // variance removed grew under the scale in force, so the factor the unscaled model needs is
+        // that scale times z: averaging z alone settles at the square root of the factor (a gyro 9
+        // times noisier than its spec scaled by 3, the heading still 1.7 times surer than its errors).
         let w = 1.0 / cfg.heading_episodes.max(1) as f64;
-        self.heading_z += w * (z.min(cfg.max_scale) - self.heading_z);
+        let s_now = self.scales.heading;
+        self.heading_z += w * ((z * s_now).min(cfg.max_scale) - self.heading_z);
         // Until the mean is significantly above 1 (its 95 % quantile for a model that fits: an
         // exponentially weighted mean of χ²₁ has the spread of χ²ₙ/n with n = (2 − w)/w) it is
         // read as chance: a heading kept stiff where its corrections agree with its σ.
@@ -771,12 +777,15 @@ mod tests {
         let n = Normal::new(0.0, (lambda * 0.75 * var).sqrt()).unwrap();
         (0..turns)
             .map(|k| {
+                // The heading's variance before the turn is what the gyro's noise, scaled by the
+                // audit, accumulated over the straight; the corrections keep the truth's.
+                let v = var * a.scales().heading;
                 // Straights between the turns: corrections that remove almost nothing.
                 for j in 1..20 {
                     let t = 60.0 * k as f64 + j as f64;
-                    a.on_heading_correction(t, 0.0, var, var * 0.999);
+                    a.on_heading_correction(t, 0.0, v, v * 0.999);
                 }
-                a.on_heading_correction(60.0 * k as f64 + 30.0, n.sample(&mut rng), var, var / 4.0);
+                a.on_heading_correction(60.0 * k as f64 + 30.0, n.sample(&mut rng), v, v / 4.0);
                 a.scales().heading
             })
             .collect()
@@ -799,7 +808,9 @@ mod tests {
             &wrong[..5]
         );
         // (measured 7.89, the first episode already 2.8; each z is taken against the variance
-        // the straight's fixes removed too, 0.769 of it against the turn's 0.75)
+        // the straight's fixes removed too, 0.769 of it against the turn's 0.75. Averaging z
+        // without the scale in force settles at 3.06, the square root: the loop closes through
+        // the variance the scaled noise gives the next straight)
         assert!((6.5..9.5).contains(&m), "{m}");
         assert!(wrong[..5].iter().any(|s| *s > 1.0), "{:?}", &wrong[..5]);
         // and an episode that has not removed half the variance is not judged.
