@@ -123,6 +123,42 @@ pub struct RunScore {
     /// fits; the "within a factor 2" is 0.5 … 2).
     #[serde(default)]
     pub nees_yaw: Option<f64>,
+    /// The effective number of independent samples in `nees_yaw` (the epochs' count over twice the
+    /// integrated autocorrelation time of yaw error / σ_yaw, sampled every 0.1 s): a flight's heading
+    /// error is correlated over whole straights, so a run's yaw NEES is, for a filter whose σ fits,
+    /// about χ²ᵥ/ν with this ν — not the epochs' count.
+    #[serde(default)]
+    pub nees_yaw_dof: Option<f64>,
+    /// The probability that a filter whose σ fits has `nees_yaw` within a factor 2 (0.5 … 2) with
+    /// `nees_yaw_dof` samples: summed over runs, what the "within a factor 2" can be.
+    #[serde(default)]
+    pub nees_yaw_band_p: Option<f64>,
+}
+
+/// The spacing of the normalized yaw errors kept for [`RunScore::nees_yaw_dof`] [s].
+const YAW_Z_INTERVAL_S: f64 = 0.1;
+
+/// (ν, P(0.5 ≤ χ²ᵥ/ν ≤ 2)) of a series of normalized errors: ν = n / (2 τ), τ the integrated
+/// autocorrelation time in samples (½ + the sum of the autocorrelations up to the first below 0.05,
+/// the initial positive sequence), ν at most n.
+pub fn effective_dof(z: &[f64]) -> Option<(f64, f64)> {
+    let n = z.len();
+    let c0 = z.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    if n < 2 || !(c0 > 0.0 && c0.is_finite()) {
+        return None;
+    }
+    let mut tau = 0.5;
+    for lag in 1..n / 2 {
+        let c = z[lag..].iter().zip(z).map(|(a, b)| a * b).sum::<f64>() / (n - lag) as f64 / c0;
+        if c < 0.05 {
+            break;
+        }
+        tau += c;
+    }
+    let nu = (n as f64 / (2.0 * tau)).min(n as f64);
+    let p =
+        crate::nav::stats::gamma_p(0.5 * nu, nu) - crate::nav::stats::gamma_p(0.5 * nu, 0.25 * nu);
+    Some((nu, p))
 }
 
 /// Thresholds of the score.
@@ -185,6 +221,9 @@ pub struct RunScorer<'a> {
     within_yaw: (u64, u64),
     nees: Acc,
     nees_yaw: Acc,
+    /// yaw error / σ_yaw every [`YAW_Z_INTERVAL_S`], and the time of the next.
+    yaw_z: Vec<f64>,
+    next_yaw_z: f64,
     false_conf: u64,
     t_nav: Option<f64>,
     non_finite: u64,
@@ -223,6 +262,8 @@ impl<'a> RunScorer<'a> {
             within_yaw: (0, 0),
             nees: Acc::default(),
             nees_yaw: Acc::default(),
+            yaw_z: Vec::new(),
+            next_yaw_z: f64::NEG_INFINITY,
             false_conf: 0,
             t_nav: None,
             non_finite: 0,
@@ -310,6 +351,10 @@ impl<'a> RunScorer<'a> {
                         self.within_yaw.0 += 1;
                     }
                     self.nees_yaw.push((yd / s).powi(2));
+                    if est.t_s >= self.next_yaw_z {
+                        self.next_yaw_z = est.t_s + YAW_Z_INTERVAL_S - 1e-9;
+                        self.yaw_z.push(yd / s);
+                    }
                     if s < self.cfg.confident_deg && yd.abs() > self.cfg.wrong_deg {
                         self.false_conf += 1;
                     }
@@ -355,6 +400,7 @@ impl<'a> RunScorer<'a> {
     /// The score, with the engine's counters.
     pub fn finish(self, st: &crate::nav::engine::EngineStats) -> RunScore {
         let (imu_samples, imu_rejected) = (st.imu_samples, st.imu_rejected);
+        let dof = effective_dof(&self.yaw_z);
         let tried = st.pos_accepted + st.pos_rejected + st.vel_accepted + st.vel_rejected;
         let fix_rejected =
             (tried > 0).then(|| (st.pos_rejected + st.vel_rejected) as f64 / tried as f64);
@@ -443,6 +489,8 @@ impl<'a> RunScorer<'a> {
             fix_rejected_fraction: fix_rejected,
             gyro_noise_scale_max: st.max_heading_scale.max(1.0),
             nees_yaw: self.nees_yaw.stats().map(|s| s.mean),
+            nees_yaw_dof: dof.map(|d| d.0),
+            nees_yaw_band_p: dof.map(|d| d.1),
         }
     }
 }
@@ -452,6 +500,41 @@ mod tests {
     use super::*;
     use crate::sensors::logs::NavRecord;
     use nalgebra::Vector3;
+
+    #[test]
+    fn the_yaw_nees_counts_its_independent_samples_not_its_epochs() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let n = Normal::new(0.0, 1.0).unwrap();
+        // White normalized errors: every sample counts (ν = n within its noise),
+        let white: Vec<f64> = (0..4000).map(|_| n.sample(&mut rng)).collect();
+        let (nu, p) = effective_dof(&white).unwrap();
+        assert!((3400.0..=4000.0).contains(&nu), "{nu}");
+        assert!(p > 0.999, "{p}");
+        // an AR(1) error with ρ = 0.9 has τ = (1 + ρ) / (2 (1 − ρ)) = 9.5 samples: ν ≈ n / 19,
+        let mut x = 0.0;
+        let ar: Vec<f64> = (0..20000)
+            .map(|_| {
+                x = 0.9 * x + (1.0f64 - 0.81).sqrt() * n.sample(&mut rng);
+                x
+            })
+            .collect();
+        let (nu, _) = effective_dof(&ar).unwrap();
+        assert!(
+            (20000.0 / 19.0 * 0.8..20000.0 / 19.0 * 1.25).contains(&nu),
+            "{nu}"
+        );
+        // two uncorrelated samples count as two, and the band's probability is that of χ²ᵥ/ν —
+        // for ν = 1, P(0.5 ≤ χ²₁ ≤ 2) = 0.3222.
+        let two = effective_dof(&[1.0, -1.0]).unwrap();
+        assert_eq!(two.0, 2.0);
+        let p1 = crate::nav::stats::chi2_cdf(1, 2.0) - crate::nav::stats::chi2_cdf(1, 0.5);
+        assert!((p1 - 0.3222).abs() < 1e-3, "{p1}");
+        let nu1 = crate::nav::stats::gamma_p(0.5, 1.0) - crate::nav::stats::gamma_p(0.5, 0.25);
+        assert!((nu1 - p1).abs() < 1e-12);
+        assert!(effective_dof(&[]).is_none() && effective_dof(&[0.0, 0.0]).is_none());
+    }
 
     const T0: f64 = 100.0;
 

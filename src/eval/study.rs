@@ -806,6 +806,8 @@ fn score_columns() -> Vec<String> {
         "fix_rejected_fraction",
         "gyro_noise_scale_max",
         "nees_yaw",
+        "nees_yaw_dof",
+        "nees_yaw_band_p",
     ] {
         c.push(s.into());
     }
@@ -857,6 +859,8 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(s.fix_rejected_fraction),
         n(Some(s.gyro_noise_scale_max)),
         n(s.nees_yaw),
+        n(s.nees_yaw_dof),
+        n(s.nees_yaw_band_p),
     ]);
     f
 }

@@ -77,7 +77,7 @@ fn ln_gamma(x: f64) -> f64 {
 }
 
 /// Regularized lower incomplete gamma P(a, x) (series below a + 1, continued fraction above).
-fn gamma_p(a: f64, x: f64) -> f64 {
+pub fn gamma_p(a: f64, x: f64) -> f64 {
     if x <= 0.0 {
         return 0.0;
     }

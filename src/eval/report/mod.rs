@@ -305,6 +305,14 @@ pub fn run_report(title: &str, score: &RunScore, trace: &[TracePoint]) -> Report
             vec!["position NEES (mean)".into(), fmt(score.nees_pos)],
             vec!["yaw NEES (mean)".into(), fmt(score.nees_yaw)],
             vec![
+                "yaw NEES: independent samples (P within 0.5–2 if σ fits)".into(),
+                format!(
+                    "{} ({})",
+                    fmt(score.nees_yaw_dof),
+                    fmt(score.nees_yaw_band_p)
+                ),
+            ],
+            vec![
                 "false-confidence epochs".into(),
                 score.false_confidence_epochs.to_string(),
             ],

@@ -103,8 +103,21 @@ pub fn study_report(
     let (pi, pu, po, pn) = side("nees_pos", 1.5, 6.0);
     let (yi, yu, yo, yn) = side("nees_yaw", 0.5, 2.0);
     if pn + yn > 0 {
+        // What a filter whose heading σ fits would show: a run's yaw NEES has only as many
+        // independent samples as its heading error has correlation times (`nees_yaw_dof`).
+        let band_p = col(&all, &c, "nees_yaw_band_p");
+        let expect = if band_p.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; a filter whose heading σ fits would have about {:.0} of {} within, its NEES holding a median {} independent samples per run (`nees_yaw_dof`)",
+                band_p.iter().sum::<f64>(),
+                band_p.len(),
+                fmt(median(&col(&all, &c, "nees_yaw_dof")))
+            )
+        };
         d.p(format!(
-            "Consistency: position NEES within a factor 2 of its expectation (1.5–6) in {pi} of {pn} runs ({pu} under-, {po} overconfident); yaw NEES (0.5–2) in {yi} of {yn} ({yu} under-, {yo} overconfident)."
+            "Consistency: position NEES within a factor 2 of its expectation (1.5–6) in {pi} of {pn} runs ({pu} under-, {po} overconfident); yaw NEES (0.5–2) in {yi} of {yn} ({yu} under-, {yo} overconfident){expect}."
         ));
     }
     if !timing.is_empty() {
