@@ -396,14 +396,13 @@ impl<const N: usize> RtsRecorder<N> {
             let (p_prev, _) = post(&prev);
             // C = P⁺_{j−1} Φᵀ (P⁻_j)⁻¹, through a Cholesky solve: (P⁻_j) Cᵀ = Φ P⁺_{j−1}.
             let rhs = e.phi * p_prev;
-            let ct = match e.p_pred.cholesky() {
-                Some(ch) => ch.solve(&rhs),
+            let c = match e.p_pred.cholesky() {
+                Some(ch) => gain_from_cholesky(ch.l_dirty(), &rhs),
                 None => match e.p_pred.try_inverse() {
-                    Some(inv) => inv * rhs,
+                    Some(inv) => (inv * rhs).transpose(),
                     None => SMatrix::zeros(),
                 },
             };
-            let c = ct.transpose();
             let xp = c * x_minus;
             let ps = p_prev + c * (p_s - e.p_pred) * c.transpose();
             if !(xp.iter().all(|v| v.is_finite()) && ps.iter().all(|v| v.is_finite())) {
@@ -419,6 +418,46 @@ impl<const N: usize> RtsRecorder<N> {
         out.reverse();
         SmoothedRun { run, epochs: out }
     }
+}
+
+/// C = Rᵀ (L Lᵀ)⁻¹ from the Cholesky factor L of P⁻ (its lower triangle; the upper is not read) and
+/// R = Φ P⁺ (so Rᵀ = P⁺ Φᵀ, P⁺ symmetric): C L = Y with Y Lᵀ = Rᵀ, each solved a column at a time
+/// — whole columns of N, contiguous, as one vector operation each — where nalgebra's
+/// `Cholesky::solve` runs N triangular solves of one column (5 µs of the backward pass's 14 per
+/// epoch at N = 16).
+fn gain_from_cholesky<const N: usize>(
+    l: &SMatrix<f64, N, N>,
+    r: &SMatrix<f64, N, N>,
+) -> SMatrix<f64, N, N> {
+    let mut y = r.transpose();
+    // Y Lᵀ = Rᵀ: column i of Rᵀ is Σ_{k ≤ i} L[i,k] · Y[:,k].
+    for i in 0..N {
+        for k in 0..i {
+            let lik = l[(i, k)];
+            let (done, rest) = y.as_mut_slice().split_at_mut(i * N);
+            let yk = &done[k * N..(k + 1) * N];
+            for (a, b) in rest[..N].iter_mut().zip(yk) {
+                *a -= lik * b;
+            }
+        }
+        let d = l[(i, i)];
+        y.column_mut(i).iter_mut().for_each(|a| *a /= d);
+    }
+    // C L = Y: column i of Y is Σ_{k ≥ i} L[k,i] · C[:,k].
+    let mut c = y;
+    for i in (0..N).rev() {
+        for k in i + 1..N {
+            let lki = l[(k, i)];
+            let (head, tail) = c.as_mut_slice().split_at_mut((i + 1) * N);
+            let ck = &tail[(k - i - 1) * N..(k - i) * N];
+            for (a, b) in head[i * N..].iter_mut().zip(ck) {
+                *a -= lki * b;
+            }
+        }
+        let d = l[(i, i)];
+        c.column_mut(i).iter_mut().for_each(|a| *a /= d);
+    }
+    c
 }
 
 /// The smoothed correction of a forward solution at filter step `step` with position `pos`:
@@ -485,6 +524,19 @@ mod tests {
     use crate::nav::engine::StoreFactory;
     use std::sync::atomic::{AtomicUsize, Ordering};
     use std::sync::{Arc, Mutex};
+
+    #[test]
+    fn the_gain_from_the_cholesky_factor_is_nalgebra_s_solve() {
+        // A symmetric positive definite P⁻ and a full R, as in the backward pass (N = 16).
+        let a = SMatrix::<f64, 16, 16>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 * 0.1 - 0.4);
+        let p = a * a.transpose() + SMatrix::<f64, 16, 16>::identity() * 0.5;
+        let r = SMatrix::<f64, 16, 16>::from_fn(|i, j| ((i * 5 + j) % 13) as f64 * 0.05 - 0.3);
+        let ch = p.cholesky().unwrap();
+        let ours = gain_from_cholesky(ch.l_dirty(), &r);
+        let theirs = ch.solve(&r).transpose();
+        let err = (ours - theirs).abs().max() / theirs.abs().max();
+        assert!(err < 1e-12, "{err}");
+    }
 
     /// Keeps the chunks in memory; `corrupt` damages each one on the way back.
     struct MemStore {
