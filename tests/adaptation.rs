@@ -209,7 +209,7 @@ fn one_hz_gnss_stamped_late_aligns_once_the_offset_is_found() {
     // first turn the late velocities turn 3.3 or 6.6° behind the IMU, more than the bank's hand-over σ,
     let mut sc = Scenario::builtin("s-turns").unwrap();
     sc.gnss.rate_hz = 1.0;
-    for (latency_s, nav_limit_s, end_limit_deg) in [(0.1, 97.0, 0.18), (0.2, 150.0, 0.19)] {
+    for (latency_s, nav_limit_s, end_limit_deg) in [(0.1, 97.0, 0.16), (0.2, 150.0, 0.19)] {
         sc.gnss.latency_s = latency_s;
         let traj = sc.trajectory().unwrap();
         let truth = truth_records(&traj);
@@ -561,7 +561,7 @@ fn the_heading_audit_raises_the_gyro_noise_when_turns_show_the_heading_worse_tha
         "the scenario no longer shows the problem: {wrong_off}"
     );
     assert!(
-        wrong_on < 1500,
+        wrong_on < 1300,
         "{wrong_on} (without the audit {wrong_off})"
     );
 }

@@ -589,8 +589,8 @@ fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
     // fading: 3.90° and 3.76°, and 5 398 instead of 12 126 confident epochs). Against the heading carried back through the vertical rate (this file's reference before,
     // off by degrees in the walk's tilted tight turns) the default and the datasheet showed 76.
     for (cfg, worst_lim) in [
-        ("config/default.toml", 3.2),
-        ("config/flights/user/walk-datasheet.toml", 3.2),
+        ("config/default.toml", 2.8),
+        ("config/flights/user/walk-datasheet.toml", 2.8),
         ("config/flights/user/walk-kfgins-noise.toml", 2.6),
     ] {
         let r = run_with("rtklibexplorer-walk-0827", cfg, None);

@@ -138,17 +138,25 @@ pub struct RunScore {
 /// The spacing of the normalized yaw errors kept for [`RunScore::nees_yaw_dof`] [s].
 const YAW_Z_INTERVAL_S: f64 = 0.1;
 
+/// The longest lag of [`effective_dof`]'s autocorrelation sum [samples]: 10 min at
+/// [`YAW_Z_INTERVAL_S`], so that an hours-long run whose error never decorrelates costs
+/// O(n · 6000), not O(n²).
+const MAX_LAG: usize = 6000;
+
 /// (ν, P(0.5 ≤ χ²ᵥ/ν ≤ 2)) of a series of normalized errors: ν = n / (2 τ), τ the integrated
 /// autocorrelation time in samples (½ + the sum of the autocorrelations up to the first below 0.05,
-/// the initial positive sequence), ν at most n.
+/// the initial positive sequence, at most [`MAX_LAG`]), ν at most n.
 pub fn effective_dof(z: &[f64]) -> Option<(f64, f64)> {
     let n = z.len();
+    if n < 2 {
+        return None;
+    }
     let c0 = z.iter().map(|v| v * v).sum::<f64>() / n as f64;
-    if n < 2 || !(c0 > 0.0 && c0.is_finite()) {
+    if !(c0 > 0.0 && c0.is_finite()) {
         return None;
     }
     let mut tau = 0.5;
-    for lag in 1..n / 2 {
+    for lag in 1..(n / 2).min(MAX_LAG) {
         let c = z[lag..].iter().zip(z).map(|(a, b)| a * b).sum::<f64>() / (n - lag) as f64 / c0;
         if c < 0.05 {
             break;
