@@ -104,6 +104,13 @@ pub struct RunScore {
     pub within_3sigma_yaw: Option<f64>,
     pub nees_pos: Option<f64>,
     pub false_confidence_epochs: u64,
+    /// How many `false_confidence_epochs` a filter whose heading σ fits would have by chance on the
+    /// same epochs: Σ over the epochs with σ_yaw below the confidence threshold of
+    /// P(|N(0, σ_yaw²)| > the error threshold). A σ just under 2° is wrong by more than 5° on 1.2 %
+    /// of the epochs when it fits exactly, so the count alone cannot tell bad luck from a misfit;
+    /// this expectation is exact whatever the errors' time correlation (a sum of marginals).
+    #[serde(default)]
+    pub false_confidence_expected: f64,
     /// First time out of mode `align`, seconds from the start.
     pub t_nav_s: Option<f64>,
     pub imu_rejected: u64,
@@ -167,6 +174,13 @@ pub fn effective_dof(z: &[f64]) -> Option<(f64, f64)> {
     let p =
         crate::nav::stats::gamma_p(0.5 * nu, nu) - crate::nav::stats::gamma_p(0.5 * nu, 0.25 * nu);
     Some((nu, p))
+}
+
+/// P(|Z| > k) for a standard normal Z: the χ²₁ upper tail at k², Q(½, k²/2). Through the
+/// regularized upper gamma function directly, not 1 − P, so that the tails far below 1e−16 that
+/// most epochs contribute stay tails instead of rounding noise.
+fn normal_two_sided_tail(k: f64) -> f64 {
+    crate::nav::stats::gamma_q(0.5, 0.5 * k * k)
 }
 
 /// Thresholds of the score.
@@ -233,6 +247,7 @@ pub struct RunScorer<'a> {
     yaw_z: Vec<f64>,
     next_yaw_z: f64,
     false_conf: u64,
+    false_conf_expected: f64,
     t_nav: Option<f64>,
     non_finite: u64,
     max_horizontal: f64,
@@ -273,6 +288,7 @@ impl<'a> RunScorer<'a> {
             yaw_z: Vec::new(),
             next_yaw_z: f64::NEG_INFINITY,
             false_conf: 0,
+            false_conf_expected: 0.0,
             t_nav: None,
             non_finite: 0,
             max_horizontal: 0.0,
@@ -363,8 +379,11 @@ impl<'a> RunScorer<'a> {
                         self.next_yaw_z = est.t_s + YAW_Z_INTERVAL_S - 1e-9;
                         self.yaw_z.push(yd / s);
                     }
-                    if s < self.cfg.confident_deg && yd.abs() > self.cfg.wrong_deg {
-                        self.false_conf += 1;
+                    if s < self.cfg.confident_deg {
+                        if yd.abs() > self.cfg.wrong_deg {
+                            self.false_conf += 1;
+                        }
+                        self.false_conf_expected += normal_two_sided_tail(self.cfg.wrong_deg / s);
                     }
                 }
             }
@@ -489,6 +508,7 @@ impl<'a> RunScorer<'a> {
             within_3sigma_yaw: frac(self.within_yaw),
             nees_pos: self.nees.stats().map(|s| s.mean),
             false_confidence_epochs: self.false_conf,
+            false_confidence_expected: self.false_conf_expected,
             t_nav_s: self.t_nav,
             imu_rejected,
             non_finite: self.non_finite,
@@ -703,9 +723,17 @@ mod tests {
         });
         assert_eq!(r.false_confidence_epochs, 10);
         assert!(r.diverged && r.diverged_reason.contains("confidently wrong"));
+        // What a σ of 1.5° that fits would give by chance on the 301 epochs: 301 · P(|Z| > 5/1.5).
+        let chance = 301.0 * 8.581_206_663_936_747e-4;
+        assert!(
+            (r.false_confidence_expected - chance).abs() < 1e-9 * chance,
+            "{} vs {chance}",
+            r.false_confidence_expected
+        );
         // The same error with an honest σ (10°): no false confidence, not diverged.
         let r = score(|k| est(k, 0.0, 6.0, 1.0, 10.0));
         assert_eq!(r.false_confidence_epochs, 0);
+        assert_eq!(r.false_confidence_expected, 0.0, "σ 10° is not confident");
         assert!(!r.diverged, "{}", r.diverged_reason);
     }
 

@@ -808,6 +808,7 @@ fn score_columns() -> Vec<String> {
         "nees_yaw",
         "nees_yaw_dof",
         "nees_yaw_band_p",
+        "false_confidence_expected",
     ] {
         c.push(s.into());
     }
@@ -861,6 +862,7 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(s.nees_yaw),
         n(s.nees_yaw_dof),
         n(s.nees_yaw_band_p),
+        n(Some(s.false_confidence_expected)),
     ]);
     f
 }

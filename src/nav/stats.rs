@@ -78,8 +78,19 @@ fn ln_gamma(x: f64) -> f64 {
 
 /// Regularized lower incomplete gamma P(a, x) (series below a + 1, continued fraction above).
 pub fn gamma_p(a: f64, x: f64) -> f64 {
+    gamma_pq(a, x).0
+}
+
+/// Regularized upper incomplete gamma Q(a, x) = 1 − P(a, x), computed directly where it is the
+/// small one (x above a + 1), so that far tails keep their relative precision.
+pub fn gamma_q(a: f64, x: f64) -> f64 {
+    gamma_pq(a, x).1
+}
+
+/// (P(a, x), Q(a, x)): each branch computes the smaller one directly and the other as 1 − it.
+fn gamma_pq(a: f64, x: f64) -> (f64, f64) {
     if x <= 0.0 {
-        return 0.0;
+        return (0.0, 1.0);
     }
     let lnpre = -x + a * x.ln() - ln_gamma(a);
     if x < a + 1.0 {
@@ -92,7 +103,8 @@ pub fn gamma_p(a: f64, x: f64) -> f64 {
                 break;
             }
         }
-        (sum.ln() + lnpre).exp()
+        let p = (sum.ln() + lnpre).exp();
+        (p, 1.0 - p)
     } else {
         // Lentz's continued fraction for Q(a, x).
         let tiny = 1e-300;
@@ -118,7 +130,8 @@ pub fn gamma_p(a: f64, x: f64) -> f64 {
                 break;
             }
         }
-        1.0 - (lnpre.exp() * h)
+        let q = lnpre.exp() * h;
+        (1.0 - q, q)
     }
 }
 
@@ -177,6 +190,21 @@ mod tests {
         ] {
             let q = chi2_quantile(k, p);
             assert!((q - v).abs() / v < 2e-4, "dof {k} p {p}: {q} vs {v}");
+        }
+    }
+
+    #[test]
+    fn upper_gamma_keeps_far_normal_tails() {
+        // P(|Z| > k) = Q(½, k²/2) = erfc(k/√2): tables of the normal distribution.
+        for &(k, tail) in &[
+            (1.0, 0.317_310_507_862_914_15),
+            (2.5, 0.012_419_330_651_552_278),
+            (5.0, 5.733_031_437_583_892e-7),
+            (10.0, 1.523_970_604_832_118_6e-23),
+        ] {
+            let q = gamma_q(0.5, 0.5 * k * k);
+            assert!((q - tail).abs() < 1e-9 * tail, "k {k}: {q:e} vs {tail:e}");
+            assert!((gamma_p(0.5, 0.5 * k * k) + q - 1.0).abs() < 1e-15);
         }
     }
 }

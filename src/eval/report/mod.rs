@@ -222,7 +222,7 @@ fn error_series(trace: &[TracePoint]) -> Vec<(f64, [f64; 4], [f64; 4])> {
 
 fn definitions(d: &mut Doc) {
     d.h(2, "Definitions");
-    d.p("Errors are estimate − truth at every IMU epoch. **Relative errors** (the seed's): |3-D position error| / the largest distance from the start, |roll| and |pitch| / 90°, |heading| / 180°; mean and σ over the run. **Absolute errors**: horizontal and vertical position, velocity, |roll|, |pitch|, |yaw|: mean, σ, RMS and max over the run (`whole_*`) and over its last two thirds (`steady_*`). **Convergence time**: from the start until |yaw error| stays below the study's threshold to the end. **Heading slope**: least-squares slope of |yaw error| over the last two thirds [°/min]. **Consistency**: share of epochs with N, E, D all within 3σ; the same for yaw; mean position NEES (3 when consistent) and yaw NEES (1); a run is \"within a factor 2\" with a position NEES in 1.5–6 and a yaw NEES in 0.5–2. **False confidence**: σ_yaw < 2° while the yaw error exceeds 5°. **Diverged**: a non-finite solution, no solution, over 1 % of the IMU samples impossible (the engine rejects them), or a horizontal error beyond max(1 km, 50 × GNSS σ). The per-run CSV holds every score (`runs*.csv`); the code is `src/eval/score.rs`.".to_string());
+    d.p("Errors are estimate − truth at every IMU epoch. **Relative errors** (the seed's): |3-D position error| / the largest distance from the start, |roll| and |pitch| / 90°, |heading| / 180°; mean and σ over the run. **Absolute errors**: horizontal and vertical position, velocity, |roll|, |pitch|, |yaw|: mean, σ, RMS and max over the run (`whole_*`) and over its last two thirds (`steady_*`). **Convergence time**: from the start until |yaw error| stays below the study's threshold to the end. **Heading slope**: least-squares slope of |yaw error| over the last two thirds [°/min]. **Consistency**: share of epochs with N, E, D all within 3σ; the same for yaw; mean position NEES (3 when consistent) and yaw NEES (1); a run is \"within a factor 2\" with a position NEES in 1.5–6 and a yaw NEES in 0.5–2. **False confidence**: σ_yaw < 2° while the yaw error exceeds 5°; beside it, the epochs a filter whose σ fits would have by chance on the same epochs (Σ P(|N(0, σ_yaw²)| > 5°) over those with σ_yaw < 2°: an exact σ just under 2° is 5° wrong on 1.2 % of them). **Diverged**: a non-finite solution, no solution, over 1 % of the IMU samples impossible (the engine rejects them), or a horizontal error beyond max(1 km, 50 × GNSS σ). The per-run CSV holds every score (`runs*.csv`); the code is `src/eval/score.rs`.".to_string());
 }
 
 /// The report of one flight (`navfuse eval run`).
@@ -313,8 +313,11 @@ pub fn run_report(title: &str, score: &RunScore, trace: &[TracePoint]) -> Report
                 ),
             ],
             vec![
-                "false-confidence epochs".into(),
-                score.false_confidence_epochs.to_string(),
+                "false-confidence epochs (a filter whose σ fits: about)".into(),
+                format!(
+                    "{} ({:.1})",
+                    score.false_confidence_epochs, score.false_confidence_expected
+                ),
             ],
         ],
     );

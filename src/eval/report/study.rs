@@ -64,8 +64,20 @@ pub fn study_report(
         .iter()
         .filter(|r| r.get(&c, "false_confidence") == Some(1.0))
         .count();
+    let all: Vec<&RunRow> = rows.iter().collect();
+    let fc_epochs = col(&all, &c, "false_confidence_epochs").iter().sum::<f64>();
+    // Beside the count, what chance alone gives: a σ that fits is sometimes 2.5σ wrong.
+    let fc_expected = col(&all, &c, "false_confidence_expected");
+    let fc_chance = if fc_expected.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; a filter whose heading σ fits would have about {:.0} such epochs by chance on the same epochs (`false_confidence_expected`)",
+            fc_expected.iter().sum::<f64>()
+        )
+    };
     d.p(format!(
-        "{} of {} runs in this report{}; {} seeds per case, methods {}; {} runs flagged **diverged**, {} with a confidently wrong heading (σ_yaw < 2° while the error exceeds 5°). Scores: see the definitions at the end.",
+        "{} of {} runs in this report{}; {} seeds per case, methods {}; {} runs flagged **diverged**, {} with a confidently wrong heading (σ_yaw < 2° while the error exceeds 5°: {:.0} epochs{}). Scores: see the definitions at the end.",
         rows.len(),
         n_runs_total,
         if rows.len() < n_runs_total {
@@ -76,7 +88,9 @@ pub fn study_report(
         study.seeds,
         study.methods.join(", "),
         diverged,
-        fc
+        fc,
+        fc_epochs,
+        fc_chance
     ));
     if diverged > 0 {
         // Why: a per-row flag alone hides cases that never navigate at all.
@@ -90,7 +104,6 @@ pub fn study_report(
     }
     // The consistency criterion, over the whole report: NEES within a factor 2 of its
     // expectation (position 1.5–6, yaw 0.5–2), and on which side the others lie.
-    let all: Vec<&RunRow> = rows.iter().collect();
     let side = |name: &str, lo: f64, hi: f64| {
         let v = col(&all, &c, name);
         (
