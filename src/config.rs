@@ -482,8 +482,10 @@ pub struct AdaptSection {
     pub heading_window_s: f64,
     /// … each ending when the updates removed this share of the heading variance …
     pub heading_observed_share: f64,
-    /// … averaged over this many episodes.
+    /// … averaged over this many episodes; and a significant drift over a straight raises the
+    /// vertical gyro bias' variance to the rate it implies.
     pub heading_episodes: usize,
+    pub heading_bias_floor: bool,
 }
 
 impl Default for AdaptSection {
@@ -505,6 +507,7 @@ impl Default for AdaptSection {
             heading_window_s: a.heading_window_s,
             heading_observed_share: a.heading_observed_share,
             heading_episodes: a.heading_episodes,
+            heading_bias_floor: a.heading_bias_floor,
         }
     }
 }
@@ -680,6 +683,7 @@ impl Config {
                 ));
             },
             heading_episodes: ad.heading_episodes.max(1),
+            heading_bias_floor: ad.heading_bias_floor,
             ..Default::default()
         };
         let g = &self.gnss;

@@ -504,6 +504,60 @@ fn at_5_hz_a_late_gnss_is_modelled_from_the_start_of_the_time_offset_state() {
     assert!(median(rms.clone()) < 1.2, "{rms:?}");
 }
 
+#[test]
+fn a_heading_drift_over_a_straight_widens_the_vertical_gyro_bias_so_the_next_turn_learns_it() {
+    // GIVEN a sensor 100 times worse than the mid-grade spec the filter is given (every term: a
+    // turn-on gyro bias of about 0.08 °/s that the spec's 3 °/h bias σ cannot learn), the s-turns,
+    // the heading unknown — where a straight's heading drift that the next turn corrects, too
+    // large for its σ, is read as a vertical gyro bias —
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let model = mid_grade_times(100.0);
+    let run = |seed: u64, floor: bool| {
+        let spec = ImuSpec::mems_mid_grade();
+        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
+            cfg.adapt.heading_bias_floor = floor
+        });
+        (
+            heading_honesty(&sols, &truth).0,
+            sum.engine.heading_bias_floors,
+        )
+    };
+    let (mut wrong_on, mut wrong_off, mut floored, mut best) = (0, 0, 0, (0, 0));
+    for seed in 1..=60 {
+        let (on, floors) = run(seed, true);
+        let (off, _) = run(seed, false);
+        if on != off {
+            println!(
+                "seed {seed}: confidently wrong epochs {off} without the bias floor, {on} with it"
+            );
+        }
+        wrong_on += on;
+        wrong_off += off;
+        floored += usize::from(floors > 0);
+        if off.saturating_sub(on) > best.0 - best.1.min(best.0) {
+            best = (off, on);
+        }
+    }
+    println!("in all: {wrong_off} without, {wrong_on} with; {floored} of 60 runs floored");
+    // THEN the floor acts in about a quarter of the runs and removes some of the confidently wrong
+    // epochs (measured: 14 of 60 runs; 17 377 → 16 042 epochs; seed 44 1 310 → 0, whose drift
+    // showed in the turn before the straight that would have gone wrong; where the first
+    // significant drift comes only at the end of the straight it already went wrong on, it is too
+    // late, which is why the gain is modest). The scenario still shows the problem without it.
+    assert!(floored >= 10, "{floored}");
+    assert!(
+        wrong_off > 16_500,
+        "the scenario no longer shows the problem: {wrong_off}"
+    );
+    assert!(
+        wrong_on < 16_500,
+        "{wrong_on} (without the floor {wrong_off})"
+    );
+    assert!(best.0 > 1000 && best.1 == 0, "{best:?}");
+}
+
 /// The mid-grade MEMS with every error term (white noise, bias instability, turn-on bias) ×`k`: the
 /// mismatch study's "all together" cell.
 fn mid_grade_times(k: f64) -> navfuse::sim::errors::ImuErrorModel {
@@ -541,7 +595,8 @@ fn the_heading_audit_raises_the_gyro_noise_when_turns_show_the_heading_worse_tha
     let (mut wrong_on, mut wrong_off, mut scaled) = (0, 0, 0);
     for seed in 1..=12 {
         let (on, scale) = run(seed, true);
-        let (off, _) = run(seed, false);
+        let (off, floors_off) = run(seed, false);
+        println!("off floors {floors_off}");
         println!(
             "seed {seed}: confidently wrong epochs {off} without the audit, {on} with it (largest gyro noise scale {scale:.2})"
         );

@@ -298,7 +298,7 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     );
     let sc = engine.noise_scales();
     println!(
-        "  adaptation: covariance faded before {} update(s) (largest factor {:.1}); GNSS noise scales position {:.2} (max {:.2}), velocity {:.2} (max {:.2}); gyro noise scale from the heading audit {:.2} (max {:.2}, {} episodes)",
+        "  adaptation: covariance faded before {} update(s) (largest factor {:.1}); GNSS noise scales position {:.2} (max {:.2}), velocity {:.2} (max {:.2}); gyro noise scale from the heading audit {:.2} (max {:.2}, {} episodes; a straight's drift widened the vertical gyro bias {} time(s))",
         st.fadings,
         st.max_fading.max(1.0),
         sc.gnss_position,
@@ -307,7 +307,8 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         st.max_gnss_vel_scale,
         sc.heading,
         st.max_heading_scale.max(1.0),
-        st.heading_audits
+        st.heading_audits,
+        st.heading_bias_floors
     );
     let (lat, lat_est) = engine.imu_latency();
     let fmt_est = |e: Option<navfuse::nav::timing::TimeEstimate>| match e {

@@ -126,6 +126,9 @@ pub struct RunScore {
     /// The largest gyro noise scale the heading audit reached (1: none).
     #[serde(default)]
     pub gyro_noise_scale_max: f64,
+    /// Times a straight's significant heading drift widened the vertical gyro bias' variance.
+    #[serde(default)]
+    pub heading_bias_floors: u64,
     /// Mean of (yaw error / σ_yaw)² over the epochs with a σ (expectation 1 when the published σ
     /// fits; the "within a factor 2" is 0.5 … 2).
     #[serde(default)]
@@ -516,6 +519,7 @@ impl<'a> RunScorer<'a> {
             divergences: st.divergences,
             fix_rejected_fraction: fix_rejected,
             gyro_noise_scale_max: st.max_heading_scale.max(1.0),
+            heading_bias_floors: st.heading_bias_floors,
             nees_yaw: self.nees_yaw.stats().map(|s| s.mean),
             nees_yaw_dof: dof.map(|d| d.0),
             nees_yaw_band_p: dof.map(|d| d.1),

@@ -809,6 +809,7 @@ fn score_columns() -> Vec<String> {
         "nees_yaw_dof",
         "nees_yaw_band_p",
         "false_confidence_expected",
+        "heading_bias_floors",
     ] {
         c.push(s.into());
     }
@@ -863,6 +864,7 @@ fn score_fields(r: &RunResult) -> Vec<Field> {
         n(s.nees_yaw_dof),
         n(s.nees_yaw_band_p),
         n(Some(s.false_confidence_expected)),
+        n(Some(s.heading_bias_floors as f64)),
     ]);
     f
 }

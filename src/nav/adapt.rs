@@ -241,8 +241,10 @@ pub struct AdaptConfig {
     /// … which ends when the updates in it removed this share of the heading variance it began with;
     pub heading_observed_share: f64,
     /// and the mean of the episodes' normalized net corrections is exponentially weighted over
-    /// this many.
+    /// this many; a significant drift over a straight also raises the vertical gyro bias'
+    /// variance to the rate it implies (with the audit only).
     pub heading_episodes: usize,
+    pub heading_bias_floor: bool,
 }
 
 impl Default for AdaptConfig {
@@ -259,6 +261,7 @@ impl Default for AdaptConfig {
             heading_window_s: 30.0,
             heading_observed_share: 0.5,
             heading_episodes: 5,
+            heading_bias_floor: true,
         }
     }
 }
@@ -299,6 +302,9 @@ struct NisTrack {
     c: f64,
 }
 
+/// The 95 % quantile of χ²₁: one heading episode's z above it is significant on its own.
+const CHI2_1_95: f64 = 3.841_458_820_694_124;
+
 /// What the divergence detector decided about one rejected fix.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Verdict {
@@ -335,6 +341,11 @@ pub struct Adapter {
     heading_z: f64,
     /// Episodes completed.
     pub heading_audits: u64,
+    /// When the last episode closed (the heading was last observed) [s].
+    heading_observed_t: Option<f64>,
+    /// The gyro-bias variance along the vertical [(rad/s)²] that the last episode's drift implies,
+    /// until the engine takes it ([`Adapter::take_heading_bias_floor`]).
+    heading_bias_floor: Option<f64>,
 }
 
 /// The heading corrections since the episode began.
@@ -372,6 +383,8 @@ impl Adapter {
             heading: HeadingEpisode::default(),
             heading_z: 1.0,
             heading_audits: 0,
+            heading_observed_t: None,
+            heading_bias_floor: None,
         }
     }
 
@@ -435,6 +448,29 @@ impl Adapter {
         } else {
             1.0
         };
+        // A drift that grows over a whole straight is a bias, not a random walk: the net
+        // correction accumulated since the heading was last observed, over that time, is the
+        // vertical gyro bias that would have caused it. The noise scale cannot let the filter learn
+        // a bias far outside its spec (the bias state's σ grows only by its driving noise, which
+        // even ×100 leaves far below 0.1 °/s, so each turn corrects the heading and leaves the bias
+        // where it was). When this episode alone is significant and the heading went unobserved for
+        // longer than the audit's window (a straight, not the next fix of the same turn), the bias
+        // state's variance along the vertical is raised to at least that rate²: the heading's σ
+        // then grows on the next straight as such a bias would make it, and the next turn's
+        // correction goes partly into the bias.
+        let since = self.heading_observed_t.unwrap_or(e.t0);
+        self.heading_observed_t = Some(t_s);
+        let span = t_s - since;
+        if cfg.heading_bias_floor && z > CHI2_1_95 && span > cfg.heading_window_s {
+            let rate = e.net / span;
+            self.heading_bias_floor = Some(rate * rate);
+        }
+    }
+
+    /// The vertical gyro-bias variance [(rad/s)²] the last significant heading drift implies, once
+    /// (see [`Adapter::on_heading_correction`]).
+    pub fn take_heading_bias_floor(&mut self) -> Option<f64> {
+        self.heading_bias_floor.take()
     }
 
     pub fn scales(&self) -> NoiseScales {
@@ -821,5 +857,39 @@ mod tests {
         }
         assert_eq!(a.heading_audits, 0);
         assert_eq!(a.scales().heading, 1.0);
+    }
+
+    #[test]
+    fn a_significant_drift_over_a_straight_asks_for_the_bias_variance_it_implies() {
+        let v = 2f64.to_radians().powi(2);
+        let straight = |a: &mut Adapter, from: f64, to: f64| {
+            let mut t = from;
+            while t < to {
+                a.on_heading_correction(t, 0.0, v, v * 0.999);
+                t += 1.0;
+            }
+        };
+        let mut a = Adapter::new(AdaptConfig::default());
+        // A turn observes the heading at 1 s; a 60 s straight; the next turn corrects 6°.
+        a.on_heading_correction(1.0, 0.0, v, v / 4.0);
+        assert_eq!(a.take_heading_bias_floor(), None, "no straight before it");
+        straight(&mut a, 2.0, 61.0);
+        a.on_heading_correction(61.0, 6f64.to_radians(), v, v / 4.0);
+        let floor = a
+            .take_heading_bias_floor()
+            .expect("z ≈ 11.6, 60 s unobserved");
+        let rate = 6f64.to_radians() / 60.0;
+        assert!(
+            (floor - rate * rate).abs() < 1e-12 * rate * rate,
+            "{floor:e}"
+        );
+        assert_eq!(a.take_heading_bias_floor(), None, "taken once");
+        // The next fix of the same turn, however large its correction: not a straight's drift.
+        a.on_heading_correction(62.0, 6f64.to_radians(), v, v / 4.0);
+        assert_eq!(a.take_heading_bias_floor(), None);
+        // After another straight, a correction its σ explains (z ≈ 0.3): chance, no floor.
+        straight(&mut a, 63.0, 122.0);
+        a.on_heading_correction(122.0, 1f64.to_radians(), v, v / 4.0);
+        assert_eq!(a.take_heading_bias_floor(), None);
     }
 }

@@ -378,6 +378,10 @@ pub struct EngineStats {
     /// Heading episodes the audit judged, and the largest heading scale it reached.
     pub heading_audits: u64,
     pub max_heading_scale: f64,
+    /// Times a significant heading drift over a straight raised the vertical gyro bias' variance
+    /// to the rate it implies (src/nav/adapt.rs, the heading audit).
+    #[serde(default)]
+    pub heading_bias_floors: u64,
     /// Starts without a stationary period.
     pub motion_starts: u64,
     /// Times the heading bank was run again with its fixes placed by the offset between the time

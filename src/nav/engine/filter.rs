@@ -128,6 +128,9 @@ impl Filter {
     pub fn add_block_variance(&mut self, base: usize, var: f64) {
         with_filter!(self, f => f.add_block_variance(base, var))
     }
+    pub fn floor_block_variance_along(&mut self, base: usize, u: &Vector3<f64>, var: f64) {
+        with_filter!(self, f => f.floor_block_variance_along(base, u, var))
+    }
     /// Propagates the covariance over the IMU steps since its last propagation.
     pub fn flush_covariance(&mut self) {
         with_filter!(self, f => f.flush_covariance())

@@ -5,7 +5,7 @@
 use super::super::adapt::Adapter;
 use super::super::adapt::{GnssKind, Verdict};
 use super::super::align::aligner::MonitorAction;
-use super::super::eskf::{InitialSigma, MeasKind, RejectReason, SensorErrors, UpdateReport};
+use super::super::eskf::{InitialSigma, MeasKind, RejectReason, SensorErrors, UpdateReport, idx};
 use super::super::gnss::{GnssFix, check_position, check_sigma, check_velocity};
 use super::super::mech::NavState;
 use super::super::rotation::{euler_from_quat, quat_from_euler, wrap_pi};
@@ -382,6 +382,12 @@ impl Engine {
                     var_before,
                     filter.heading_variance(),
                 );
+                if let Some(var) = self.adapter.take_heading_bias_floor() {
+                    // The vertical in the body frame: the gyro axis whose bias drifts the heading.
+                    let up_b = filter.nav().q_nb.inverse() * Vector3::z();
+                    filter.floor_block_variance_along(idx::BG, &up_b, var);
+                    self.stats.heading_bias_floors += 1;
+                }
                 let heading_scale = self.adapter.scales().heading;
                 self.stats.max_heading_scale = self.stats.max_heading_scale.max(heading_scale);
                 self.stats.heading_audits = self.adapter.heading_audits;

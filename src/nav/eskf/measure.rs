@@ -395,6 +395,25 @@ impl<const N: usize> Eskf<N> {
         self.apply_floors();
     }
 
+    /// Raises the variance of the 3-state block at `base` along the direction `u` to at least
+    /// `var`, adding (var − uᵀ·P·u)·u·uᵀ to the block: positive semi-definite, so P stays a
+    /// covariance, and the correlations are kept.
+    pub fn floor_block_variance_along(&mut self, base: usize, u: &Vector3<f64>, var: f64) {
+        let n = u.norm();
+        if !(var.is_finite() && var > 0.0 && n > 0.0 && n.is_finite()) || base + 3 > N {
+            return;
+        }
+        self.flush_covariance();
+        let u = u / n;
+        let block = self.p.fixed_view::<3, 3>(base, base).into_owned();
+        let add = var - (u.transpose() * block * u)[(0, 0)];
+        if add > 0.0 {
+            let mut b = self.p.fixed_view_mut::<3, 3>(base, base);
+            b += add * u * u.transpose();
+            self.apply_floors();
+        }
+    }
+
     /// Replaces the heading by `yaw_rad` with variance `var_yaw`, rotating the rest of the attitude
     /// covariance consistently and removing the heading's correlations (it is new information).
     pub fn reset_heading(&mut self, yaw_rad: f64, var_yaw: f64) {

@@ -382,6 +382,36 @@ fn heading_reset_keeps_tilt_and_sets_variance() {
     let _ = UnitQuaternion::<f64>::identity();
 }
 
+#[test]
+fn a_variance_floor_along_a_direction_raises_only_that_direction_and_keeps_correlations() {
+    let mut f = filter::<15>();
+    f.flush_covariance();
+    let before = f.p;
+    let u = Vector3::new(0.0, 0.6, 0.8);
+    let floor = 1e-6;
+    f.floor_block_variance_along(idx::BG, &(2.0 * u), floor);
+    let b = f.p.fixed_view::<3, 3>(idx::BG, idx::BG).into_owned();
+    let along = (u.transpose() * b * u)[(0, 0)];
+    assert!((along - floor).abs() < 1e-18, "{along:e}");
+    // Perpendicular to u, nothing moved; outside the block, nothing at all.
+    let w = Vector3::new(1.0, 0.0, 0.0);
+    let b0 = before.fixed_view::<3, 3>(idx::BG, idx::BG).into_owned();
+    assert!(((w.transpose() * b * w)[(0, 0)] - (w.transpose() * b0 * w)[(0, 0)]).abs() < 1e-24);
+    for i in 0..15 {
+        for j in 0..15 {
+            let inside = (idx::BG..idx::BG + 3).contains(&i) && (idx::BG..idx::BG + 3).contains(&j);
+            if !inside {
+                assert_eq!(f.p[(i, j)], before[(i, j)], "({i}, {j})");
+            }
+        }
+    }
+    assert!(f.p.cholesky().is_some(), "still positive definite");
+    // A floor below what the block already holds changes nothing.
+    let p = f.p;
+    f.floor_block_variance_along(idx::BG, &u, 0.5 * floor);
+    assert_eq!(f.p, p);
+}
+
 /// A filter that has flown 3 s of a hard level turn (17 m/s² sideways at 0.576 rad/s, the s-turns
 /// flight's hardest), with `gnss_dt_s` = 0.2 s, and the velocity it had at every IMU step.
 fn after_a_turn<const N: usize>() -> (Eskf<N>, Vec<(f64, Vector3<f64>)>) {
