@@ -200,6 +200,8 @@ pub struct InitSection {
     pub method: String,
     pub level_time_s: f64,
     pub level_gyro_bias: bool,
+    /// Widen the accelerometer bias σ when the stationary |f| − γ contradicts the spec.
+    pub level_accel_check: bool,
     /// Initial heading: "unknown" (align in motion, see `[align]`), degrees, or "course" (the GNSS
     /// course once faster than `course_min_speed_mps`: vehicles without sideslip only).
     #[serde(alias = "yaw")]
@@ -228,6 +230,7 @@ impl Default for InitSection {
             method: "level".into(),
             level_time_s: 2.0,
             level_gyro_bias: true,
+            level_accel_check: true,
             initial_yaw: YawSetting::Word("unknown".into()),
             yaw_sigma_deg: 5.0,
             course_min_speed_mps: 3.0,
@@ -755,6 +758,7 @@ impl Config {
             method,
             level_time_s: positive("init.level_time_s", i.level_time_s)?,
             level_gyro_bias: i.level_gyro_bias,
+            level_accel_check: i.level_accel_check,
             vel_sigma_mps: positive("init.vel_sigma_mps", i.vel_sigma_mps)?,
             pos_sigma_min_m: positive("init.pos_sigma_min_m", i.pos_sigma_min_m)?,
             tilt_sigma_rad: positive("init.tilt_sigma_deg", i.tilt_sigma_deg)?.to_radians(),

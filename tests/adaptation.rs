@@ -558,6 +558,61 @@ fn a_heading_drift_over_a_straight_widens_the_vertical_gyro_bias_so_the_next_tur
     assert!(best.0 > 1000 && best.1 == 0, "{best:?}");
 }
 
+#[test]
+fn a_levelling_that_contradicts_the_accelerometer_spec_widens_its_bias_sigma() {
+    // GIVEN a MEMS whose turn-on biases are 100 times the mid-grade spec the filter is given (the
+    // accelerometer's 50 mg σ against 0.5 mg: the mismatch study's "turn-on bias ×100" cell, where
+    // the velocity innovations of the first accelerations exceeded an overconfident covariance and
+    // the fading and divergence inflations compounded until the heading spun), the s-turns, which
+    // start with a stationary levelling, the heading unknown —
+    let sc = Scenario::builtin("s-turns").unwrap();
+    let traj = sc.trajectory().unwrap();
+    let truth = truth_records(&traj);
+    let mut m = ImuSpec::mems_mid_grade();
+    for b in [&mut m.gyro_bias, &mut m.accel_bias] {
+        b.initial_sigma *= 100.0;
+    }
+    let model = navfuse::sim::errors::ImuErrorModel::Physical(m);
+    let run = |seed: u64, check: bool| {
+        let spec = ImuSpec::mems_mid_grade();
+        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
+            cfg.init.level_accel_check = check
+        });
+        let (wrong, end) = heading_honesty(&sols, &truth);
+        (wrong, end, sum.engine.divergences)
+    };
+    let (mut lost_on, mut lost_off, mut div_on, mut div_off, mut worst_end_on) =
+        (0, 0, 0, 0, 0.0f64);
+    for seed in 1..=24 {
+        let (w_on, end_on, d_on) = run(seed, true);
+        let (w_off, end_off, d_off) = run(seed, false);
+        println!(
+            "seed {seed}: without the check {w_off} confidently wrong epochs, yaw error at the end {end_off:.2}°, {d_off} divergence inflations; with it {w_on}, {end_on:.2}°, {d_on}"
+        );
+        lost_on += usize::from(end_on.is_nan() || end_on >= 10.0);
+        lost_off += usize::from(end_off.is_nan() || end_off >= 10.0);
+        div_on += d_on;
+        div_off += d_off;
+        worst_end_on = worst_end_on.max(end_on);
+    }
+    println!(
+        "heading lost at the end (> 10°): {lost_off} of 24 without the check, {lost_on} with it; divergence inflations {div_off} → {div_on}; worst end error with it {worst_end_on:.2}°"
+    );
+    // THEN the accelerometer's bias σ starts at what the levelling showed, the first turns separate
+    // bias from tilt, and the inflations are gone (measured: 33 divergence inflations → 2, the one
+    // run that lost its heading (35° at the end, 14 inflations) → 0.02°; worst end error 0.08°).
+    assert!(
+        lost_off >= 1 && div_off >= 25,
+        "the scenario no longer shows the problem: {lost_off} lost, {div_off} inflations"
+    );
+    assert_eq!(lost_on, 0);
+    assert!(
+        div_on <= 5,
+        "{div_on} divergence inflations (without {div_off})"
+    );
+    assert!(worst_end_on < 0.2, "{worst_end_on}");
+}
+
 /// The mid-grade MEMS with every error term (white noise, bias instability, turn-on bias) ×`k`: the
 /// mismatch study's "all together" cell.
 fn mid_grade_times(k: f64) -> navfuse::sim::errors::ImuErrorModel {

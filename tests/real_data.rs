@@ -433,8 +433,10 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     // information from the returning epoch (KF-GINS with its default noise: 13.7 / 33.9 m; tuned on
     // this drive: 10.2 / 25.2 m at the windows' ends). Measured here (mean / max of the largest error
     // inside, resets, yaw − course median / p95): installer 7.26 / 20.0 m, 0, 0.32° / 1.27°;
-    // datasheet 8.27 / 20.2 m, 0, 0.56° / 1.33°; KF-GINS noise 7.12 / 21.1 m, 0, 0.42° / 1.37°
-    // (before the latency's cost counted the epochs before τ_v was known: 7.58 / 20.4, 0.34° /
+    // datasheet 8.27 / 20.2 m, 0, 0.56° / 1.33°; KF-GINS noise 8.03 / 20.2 m, 0, 0.32° / 0.85°
+    // since the levelling's |f| − γ (+13.7 mg) widens KF-GINS's 2 mg accelerometer bias σ to the
+    // 13.7 mg the drive shows (7.06 / 20.9 m, 0.40° / 1.29° with the 2 mg kept; 7.12 / 21.1 m,
+    // 0.42° / 1.37° at an earlier stop) (before the latency's cost counted the epochs before τ_v was known: 7.58 / 20.4, 0.34° /
     // 1.44°; 8.49 / 20.2, 0.53° / 1.32°; 7.23 / 21.1, 0.42° / 1.47°; before the latency was applied
     // early and in step with the state: 8.88 / 20.5, 9.17 / 20.5,
     // 7.72 / 21.3 m; the installer's yaw − course 0.84° / 2.56°; before this work: 118.6 / 172.2,
@@ -442,7 +444,7 @@ fn drive_with_the_settings_a_user_has_dead_reckons_through_outages_without_reset
     let limits = [
         (7.6, 20.5, 0.37, 1.4),
         (8.6, 20.6, 0.62, 1.45),
-        (7.5, 21.5, 0.48, 1.5),
+        (8.4, 20.7, 0.37, 1.0),
     ];
     for (cfg, (mean_lim, max_lim, med_lim, p95_lim)) in DRIVE_USER_CONFIGS.iter().zip(limits) {
         let r = run_with(
@@ -583,7 +585,8 @@ fn drive_as_a_car_dead_reckons_through_outages_to_metres() {
 fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
     // Measured (epochs with σ_yaw < 2° and more than 5° off; the largest error among the confident):
     // the default and the datasheet (which gets the default's bias terms) 0, 2.48°; KF-GINS noise 0,
-    // 2.32° (2.57° and 2.26° while the audit averaged z without the scale in force; 2.78° and
+    // 2.66° since its 2 mg accelerometer bias σ is widened to the walk's stationary |f| − γ (2.32°
+    // with it kept; 2.57° and 2.26° while the audit averaged z without the scale in force; 2.78° and
     // 2.22° before the heading audit, which scales the gyro noise by up to 3 in
     // this walk's tight turns; before the position's R took the RTK-float stretch's correlated errors instead of
     // fading: 3.90° and 3.76°, and 5 398 instead of 12 126 confident epochs). Against the heading carried back through the vertical rate (this file's reference before,
@@ -591,7 +594,7 @@ fn walk_with_the_settings_a_user_has_never_reports_a_confident_wrong_heading() {
     for (cfg, worst_lim) in [
         ("config/default.toml", 2.8),
         ("config/flights/user/walk-datasheet.toml", 2.8),
-        ("config/flights/user/walk-kfgins-noise.toml", 2.6),
+        ("config/flights/user/walk-kfgins-noise.toml", 2.9),
     ] {
         let r = run_with("rtklibexplorer-walk-0827", cfg, None);
         let (confident, wrong, worst) = confident_wrong(&r.yaw);

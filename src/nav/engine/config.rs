@@ -71,6 +71,8 @@ pub struct InitConfig {
     pub level_time_s: f64,
     /// Also take the gyro bias from the stationary average.
     pub level_gyro_bias: bool,
+    /// Widen the accelerometer bias σ when the stationary |f| − γ contradicts the spec.
+    pub level_accel_check: bool,
     /// Initial velocity σ when starting from GNSS [m/s].
     pub vel_sigma_mps: f64,
     /// Floor of the initial position σ when starting from GNSS [m].
@@ -282,6 +284,7 @@ impl EngineConfig {
                 method: InitMethod::Level(yaw),
                 level_time_s: 2.0,
                 level_gyro_bias: true,
+                level_accel_check: true,
                 vel_sigma_mps: 0.2,
                 pos_sigma_min_m: 0.1,
                 tilt_sigma_rad: 0.5f64.to_radians(),

@@ -105,6 +105,9 @@ pub struct Engine {
     restart_in_motion: bool,
     /// The gyro bias σ per axis after levelling (the axes whose stationary mean beat the spec) [rad/s].
     levelled_bias_sigma: Option<Vector3<f64>>,
+    /// The accelerometer bias σ per axis after a levelling whose specific force contradicted the
+    /// spec [m/s²] (see [`level_accel_sigma`]).
+    levelled_accel_sigma: Option<Vector3<f64>>,
     /// The mean specific force since (re)initialization, for a start in motion.
     motion_lev: Leveller,
     /// The vibration floor or the adaptive scales changed: the filter's model is refreshed.
@@ -186,6 +189,7 @@ impl Engine {
             restart_in_motion: false,
             motion_start: false,
             levelled_bias_sigma: None,
+            levelled_accel_sigma: None,
             motion_lev: Leveller::default(),
             model_dirty: true,
             timing: TimingEstimator::new(cfg.timing),
@@ -504,6 +508,18 @@ impl Engine {
                     // so the estimate is off by up to Ω·cos(lat) (11.5 °/h at 40°); with a given
                     // heading it is exact.
                     self.levelled_bias_sigma = None;
+                    self.levelled_accel_sigma = None;
+                    if self.cfg.init.level_accel_check && !in_motion {
+                        let f_mean = lev.sum_dv / lev.sum_t;
+                        let pos = self.last_fix.and_then(|f| f.pos);
+                        let q_accel = self.process_model().q_accel.max();
+                        self.levelled_accel_sigma = level::level_accel_sigma(
+                            f_mean.norm(),
+                            pos.map(|p| (p.lat_rad, p.alt_m)),
+                            q_accel / lev_t,
+                            &Vector3::from(self.cfg.imu.initial_bias_sigma_axes().1),
+                        );
+                    }
                     if self.cfg.init.level_gyro_bias && !in_motion {
                         let spec_sigma = self.cfg.imu.gyro_bias.initial_variance().sqrt();
                         let q_gyro = self.process_model().q_gyro;
@@ -642,12 +658,19 @@ impl Engine {
             .unwrap_or(self.cfg.init.tilt_sigma_rad)
             .max(self.cfg.init.tilt_sigma_rad)
             // Levelling reads a horizontal accelerometer bias as tilt.
-            .max(self.cfg.imu.accel_bias.initial_variance().sqrt() / super::imu_spec::G0);
+            .max(self.accel_bias_sigma().xy().max() / super::imu_spec::G0);
         if self.motion_start {
             t.max(self.cfg.init.motion_tilt_sigma_rad)
         } else {
             t
         }
+    }
+
+    /// The accelerometer bias σ the filter starts with, per body axis [m/s²]: the spec's, or what
+    /// the levelling's specific force showed it to be.
+    pub(super) fn accel_bias_sigma(&self) -> Vector3<f64> {
+        self.levelled_accel_sigma
+            .unwrap_or_else(|| Vector3::from(self.cfg.imu.initial_bias_sigma_axes().1))
     }
 
     /// The process model in force: the spec's, floored by the measured vibration, the gyro's
@@ -689,7 +712,7 @@ impl Engine {
             gyro_bias_sigma: self
                 .levelled_bias_sigma
                 .unwrap_or_else(|| Vector3::from(spec.initial_bias_sigma_axes().0)),
-            accel_bias_sigma: Vector3::from(spec.initial_bias_sigma_axes().1),
+            accel_bias_sigma: self.accel_bias_sigma(),
             gyro_scale_sigma: spec.gyro_scale_sigma,
             accel_scale_sigma: spec.accel_scale_sigma,
             tilt_sigma_rad: self.start_tilt_sigma(),

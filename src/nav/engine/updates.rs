@@ -197,6 +197,7 @@ impl Engine {
         let lever = self.cfg.gnss.lever_arm_b;
         let level_yaw = self.level_yaw();
         let tilt_sigma = self.start_tilt_sigma();
+        let accel_sigma = self.accel_bias_sigma();
         let mut done: Vec<UpdateReport> = Vec::new();
         self.maybe_start_time_offset();
         if let Phase::Aligning(a) = &mut self.phase {
@@ -269,7 +270,7 @@ impl Engine {
                         vel_ned_mps: vel_sigma,
                         att_rad: Vector3::new(tilt, tilt, yaw_sigma),
                         gyro_bias: gb_sigma,
-                        accel_bias: Vector3::from(spec.initial_bias_sigma_axes().1),
+                        accel_bias: accel_sigma,
                         gyro_scale: spec.gyro_scale_sigma,
                         accel_scale: spec.accel_scale_sigma,
                     };
