@@ -91,6 +91,38 @@ fn fly_sensor_heading_unknown(
     (sols, sum)
 }
 
+/// The s-turns flight and its truth, built once for tests that fly it many times.
+struct STurns {
+    sc: Scenario,
+    traj: Trajectory,
+    truth: navfuse::eval::compare::Truth,
+}
+
+impl STurns {
+    fn new() -> Self {
+        let sc = Scenario::builtin("s-turns").unwrap();
+        let traj = sc.trajectory().unwrap();
+        let truth = truth_records(&traj);
+        STurns { sc, traj, truth }
+    }
+
+    /// One flight of `sensor` (seed `seed`), the filter told the mid-grade spec and the heading
+    /// unknown, `edit` applied to its configuration: the confidently wrong epochs, the yaw error at
+    /// the end [deg] and the engine's counters.
+    fn fly_mid_grade(
+        &self,
+        sensor: &navfuse::sim::errors::ImuErrorModel,
+        seed: u64,
+        edit: impl FnOnce(&mut navfuse::nav::EngineConfig),
+    ) -> (usize, f64, navfuse::nav::engine::EngineStats) {
+        let spec = ImuSpec::mems_mid_grade();
+        let (sols, sum) =
+            fly_sensor_heading_unknown(&self.sc, &self.traj, sensor, &spec, seed, edit);
+        let (wrong, end) = heading_honesty(&sols, &self.truth);
+        (wrong, end, sum.engine)
+    }
+}
+
 #[test]
 fn an_overconfident_spec_on_a_real_mems_recovers_without_resets_or_false_confidence() {
     // GIVEN a MEMS with a 0.1 °/s turn-on gyro bias and a filter told it is tactical grade (1 °/h),
@@ -510,19 +542,12 @@ fn a_heading_drift_over_a_straight_widens_the_vertical_gyro_bias_so_the_next_tur
     // turn-on gyro bias of about 0.08 °/s that the spec's 3 °/h bias σ cannot learn), the s-turns,
     // the heading unknown — where a straight's heading drift that the next turn corrects, too
     // large for its σ, is read as a vertical gyro bias —
-    let sc = Scenario::builtin("s-turns").unwrap();
-    let traj = sc.trajectory().unwrap();
-    let truth = truth_records(&traj);
+    let flights = STurns::new();
     let model = mid_grade_times(100.0);
     let run = |seed: u64, floor: bool| {
-        let spec = ImuSpec::mems_mid_grade();
-        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
-            cfg.adapt.heading_bias_floor = floor
-        });
-        (
-            heading_honesty(&sols, &truth).0,
-            sum.engine.heading_bias_floors,
-        )
+        let (wrong, _, st) =
+            flights.fly_mid_grade(&model, seed, |cfg| cfg.adapt.heading_bias_floor = floor);
+        (wrong, st.heading_bias_floors)
     };
     let (mut wrong_on, mut wrong_off, mut floored, mut best) = (0, 0, 0, (0, 0));
     for seed in 1..=60 {
@@ -565,21 +590,16 @@ fn a_levelling_that_contradicts_the_accelerometer_spec_widens_its_bias_sigma() {
     // the velocity innovations of the first accelerations exceeded an overconfident covariance and
     // the fading and divergence inflations compounded until the heading spun), the s-turns, which
     // start with a stationary levelling, the heading unknown —
-    let sc = Scenario::builtin("s-turns").unwrap();
-    let traj = sc.trajectory().unwrap();
-    let truth = truth_records(&traj);
+    let flights = STurns::new();
     let mut m = ImuSpec::mems_mid_grade();
     for b in [&mut m.gyro_bias, &mut m.accel_bias] {
         b.initial_sigma *= 100.0;
     }
     let model = navfuse::sim::errors::ImuErrorModel::Physical(m);
     let run = |seed: u64, check: bool| {
-        let spec = ImuSpec::mems_mid_grade();
-        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
-            cfg.init.level_accel_check = check
-        });
-        let (wrong, end) = heading_honesty(&sols, &truth);
-        (wrong, end, sum.engine.divergences)
+        let (wrong, end, st) =
+            flights.fly_mid_grade(&model, seed, |cfg| cfg.init.level_accel_check = check);
+        (wrong, end, st.divergences)
     };
     let (mut lost_on, mut lost_off, mut div_on, mut div_off, mut worst_end_on) =
         (0, 0, 0, 0, 0.0f64);
@@ -633,19 +653,12 @@ fn the_heading_audit_raises_the_gyro_noise_when_turns_show_the_heading_worse_tha
     // GIVEN a sensor 100 times worse than the mid-grade spec the filter is given (every term), on
     // the s-turn flight with the heading unknown — where the straights hide a heading drifting by
     // degrees and only the next turn corrects it —
-    let sc = Scenario::builtin("s-turns").unwrap();
-    let traj = sc.trajectory().unwrap();
-    let truth = truth_records(&traj);
+    let flights = STurns::new();
     let model = mid_grade_times(100.0);
     let run = |seed: u64, audit: bool| {
-        let spec = ImuSpec::mems_mid_grade();
-        let (sols, sum) = fly_sensor_heading_unknown(&sc, &traj, &model, &spec, seed, |cfg| {
-            cfg.adapt.heading_audit = audit
-        });
-        (
-            heading_honesty(&sols, &truth).0,
-            sum.engine.max_heading_scale,
-        )
+        let (wrong, _, st) =
+            flights.fly_mid_grade(&model, seed, |cfg| cfg.adapt.heading_audit = audit);
+        (wrong, st.max_heading_scale)
     };
     let (mut wrong_on, mut wrong_off, mut scaled) = (0, 0, 0);
     for seed in 1..=12 {

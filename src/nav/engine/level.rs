@@ -80,15 +80,17 @@ impl Leveller {
 
 /// At rest the accelerometer measures gravity, so |mean f| − γ is the bias along the vertical
 /// (plus the white noise averaged over the levelling, `var_mean` [(m/s²)²], and — without a
-/// position — the ±0.026 m/s² normal gravity varies by between equator and pole). Where it lies
-/// more than 3σ beyond the spec's initial bias σ, the spec is contradicted by the one component a
+/// position — the ±0.026 m/s² by which normal gravity varies between equator and pole). Where it
+/// lies more than 3σ beyond the spec's initial bias σ along that vertical (the body axes' σ
+/// projected on the measured f, whatever way the IMU is mounted), the spec is contradicted by the
+/// one component a
 /// levelling can see: every axis' σ becomes at least |that bias| (a sensor whose vertical bias is
 /// 100 times its datasheet's is no better horizontally, where levelling reads the bias as tilt), so
 /// that the first turns can separate bias from tilt instead of the velocity innovations exceeding
 /// an overconfident covariance — the ×100 turn-on bias spiral of the mismatch study. `None`: the
 /// spec fits (the value is not taken: the filter estimates the vertical bias from GNSS in seconds).
 pub(super) fn level_accel_sigma(
-    f_norm: f64,
+    f_mean_b: &Vector3<f64>,
     pos: Option<(f64, f64)>,
     var_mean: f64,
     spec_sigma: &Vector3<f64>,
@@ -104,8 +106,10 @@ pub(super) fn level_accel_sigma(
             (0.5 * (eq + pole), 0.5 * (pole - eq))
         }
     };
+    let f_norm = f_mean_b.norm();
     let e = f_norm - gamma;
-    let spec_v = spec_sigma.z * spec_sigma.z;
+    let u = f_mean_b / f_norm;
+    let spec_v = u.component_mul(spec_sigma).norm_squared();
     let noise = var_mean + gamma_unc * gamma_unc;
     (e.is_finite() && e * e > 9.0 * (spec_v + noise))
         .then(|| spec_sigma.map(|s| s.max(e.abs() - gamma_unc)))
@@ -121,26 +125,43 @@ mod tests {
         let g = crate::nav::earth::normal_gravity(lat, 1500.0);
         let spec = Vector3::repeat(0.5e-3 * 9.80665); // 0.5 mg
         let mg = 9.80665e-3;
+        // A level IMU at rest reads (0, 0, −|f|).
+        let up = |f: f64| Vector3::new(0.0, 0.0, -f);
         // 40 mg off with the position known: every axis' σ becomes 40 mg.
-        let s = level_accel_sigma(g + 40.0 * mg, Some((lat, 1500.0)), 1e-10, &spec).unwrap();
+        let s = level_accel_sigma(&up(g + 40.0 * mg), Some((lat, 1500.0)), 1e-10, &spec).unwrap();
         assert!(s.iter().all(|v| (v - 40.0 * mg).abs() < 1e-9), "{s:?}");
         // Below it the sign does not matter.
-        assert!(level_accel_sigma(g - 40.0 * mg, Some((lat, 1500.0)), 1e-10, &spec).is_some());
+        assert!(level_accel_sigma(&up(g - 40.0 * mg), Some((lat, 1500.0)), 1e-10, &spec).is_some());
         // Within 3σ of the spec (1.2 mg against 0.5 mg): the spec stands.
         assert_eq!(
-            level_accel_sigma(g + 1.2 * mg, Some((lat, 1500.0)), 1e-10, &spec),
+            level_accel_sigma(&up(g + 1.2 * mg), Some((lat, 1500.0)), 1e-10, &spec),
             None
         );
         // Without a position the latitude's ±2.65 mg of normal gravity is in the noise: 5 mg off
         // is not evidence, 40 mg is (less the unknown part).
-        assert_eq!(level_accel_sigma(g + 5.0 * mg, None, 1e-10, &spec), None);
-        let s = level_accel_sigma(g + 40.0 * mg, None, 1e-10, &spec).unwrap();
+        assert_eq!(
+            level_accel_sigma(&up(g + 5.0 * mg), None, 1e-10, &spec),
+            None
+        );
+        let s = level_accel_sigma(&up(g + 40.0 * mg), None, 1e-10, &spec).unwrap();
         assert!((30.0 * mg..40.0 * mg).contains(&s.x), "{s:?}");
         // A spec that covers it (20 mg, navfuse's default) is left alone at 14 mg (the drive's).
         let wide = Vector3::repeat(20.0 * mg);
         assert_eq!(
-            level_accel_sigma(g + 14.0 * mg, Some((lat, 1500.0)), 1e-10, &wide),
+            level_accel_sigma(&up(g + 14.0 * mg), Some((lat, 1500.0)), 1e-10, &wide),
             None
+        );
+        // The σ compared is the one along the measured vertical: an IMU mounted with its x axis
+        // down, whose x accelerometer is specified at 20 mg and the others at 0.5 mg, is judged
+        // by the 20 mg.
+        let mixed = Vector3::new(20.0 * mg, 0.5 * mg, 0.5 * mg);
+        let x_down = Vector3::new(-(g + 14.0 * mg), 0.0, 0.0);
+        assert_eq!(
+            level_accel_sigma(&x_down, Some((lat, 1500.0)), 1e-10, &mixed),
+            None
+        );
+        assert!(
+            level_accel_sigma(&up(g + 14.0 * mg), Some((lat, 1500.0)), 1e-10, &mixed).is_some()
         );
     }
 }

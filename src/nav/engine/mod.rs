@@ -106,7 +106,7 @@ pub struct Engine {
     /// The gyro bias σ per axis after levelling (the axes whose stationary mean beat the spec) [rad/s].
     levelled_bias_sigma: Option<Vector3<f64>>,
     /// The accelerometer bias σ per axis after a levelling whose specific force contradicted the
-    /// spec [m/s²] (see [`level_accel_sigma`]).
+    /// spec [m/s²] (see [`level::level_accel_sigma`]).
     levelled_accel_sigma: Option<Vector3<f64>>,
     /// The mean specific force since (re)initialization, for a start in motion.
     motion_lev: Leveller,
@@ -514,7 +514,7 @@ impl Engine {
                         let pos = self.last_fix.and_then(|f| f.pos);
                         let q_accel = self.process_model().q_accel.max();
                         self.levelled_accel_sigma = level::level_accel_sigma(
-                            f_mean.norm(),
+                            &f_mean,
                             pos.map(|p| (p.lat_rad, p.alt_m)),
                             q_accel / lev_t,
                             &Vector3::from(self.cfg.imu.initial_bias_sigma_axes().1),
